@@ -1,0 +1,260 @@
+"""Compiled C or in-process CasADi: one interface to the model functions of a structure.
+
+``load_backend(structure)`` returns the functions of ``rlplan.functions`` either compiled
+(generated C in a shared library, cached by a hash of everything that shapes it) or, when no
+working C compiler is found, evaluated by CasADi in process. Cache entries are folders
+``<tag>-<hash>`` holding the C source, header, library and a ``manifest.json``; a folder is
+built under a temporary name and renamed into place, so a killed build never leaves a library
+that later loads, and two processes building the same model both end with a correct one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+
+from .errors import BuildError
+from .functions import build_functions
+from .model import structure_tag
+
+log = logging.getLogger("rlplan")
+
+#: bump when the generated code changes in a way the function graphs do not show
+CODEGEN_VERSION = "2"
+#: -ffp-contract=off: no fused multiply-add, so C and the CasADi interpreter agree to rounding
+CFLAGS = ("-std=c99", "-O3", "-fPIC", "-shared", "-ffp-contract=off")
+COMPILED, CASADI = "compiled", "casadi"
+
+
+class BackendWarning(UserWarning):
+    """rlplan fell back from compiled C to in-process CasADi."""
+
+
+@dataclass(frozen=True)
+class Backend:
+    """The functions of one structure and how they are evaluated (``kind``: compiled | casadi)."""
+
+    structure: tuple[int, ...]
+    kind: str
+    functions: dict[str, ca.Function] = field(repr=False)
+    library: Path | None = None
+    key: str = ""
+
+    def __getitem__(self, name: str) -> ca.Function:
+        return self.functions[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.functions
+
+
+def default_cache_dir() -> Path:
+    """RLPLAN_CACHE_DIR, else the project's ``generated/`` in a source checkout, else ~/.cache/rlplan."""
+    env = os.environ.get("RLPLAN_CACHE_DIR")
+    if env:
+        return Path(env)
+    checkout = Path(__file__).resolve().parent.parent / "generated"
+    if checkout.is_dir() and os.access(checkout, os.W_OK):
+        return checkout
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rlplan"
+
+
+@lru_cache(maxsize=8)
+def compiler_identity(cc: str) -> str | None:
+    """``cc --version`` first line, or None when ``cc`` does not run."""
+    path = shutil.which(cc)
+    if path is None:
+        return None
+    try:
+        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return f"{path}: {out.stdout.splitlines()[0] if out.stdout else '?'}"
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: $CC, else cc, else gcc; None when none runs."""
+    for cc in filter(None, (os.environ.get("CC"), "cc", "gcc")):
+        if compiler_identity(cc):
+            return cc
+    return None
+
+
+def cache_key(functions: dict[str, ca.Function], cc: str) -> str:
+    """Hash of the function graphs, the casadi version, the compiler and its flags."""
+    digest = hashlib.sha256()
+    for name in sorted(functions):
+        digest.update(name.encode())
+        digest.update(functions[name].serialize().encode())
+    for part in (ca.__version__, compiler_identity(cc) or cc, " ".join(CFLAGS), CODEGEN_VERSION):
+        digest.update(part.encode())
+    return digest.hexdigest()
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_manifest(folder: Path) -> dict | None:
+    try:
+        return json.loads((folder / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _load_folder(folder: Path, key: str, names: dict[str, str]) -> dict[str, ca.Function] | None:
+    """The functions from a cache folder, or None when it is stale, corrupted or incomplete."""
+    manifest = _read_manifest(folder)
+    if not manifest or manifest.get("key") != key or manifest.get("casadi") != ca.__version__:
+        return None
+    library = folder / manifest.get("library", "")
+    if not library.is_file() or _sha256(library) != manifest.get("library_sha256"):
+        return None
+    try:
+        return {role: ca.external(symbol, str(library)) for role, symbol in names.items()}
+    except RuntimeError:
+        return None
+
+
+_DEFINITION = re.compile(r"^(?:static |CASADI_SYMBOL_EXPORT )*[A-Za-z_][\w\* ]*?\b\w+\(([^)]*)\) \{$")
+
+
+def mark_parameters_used(source: str) -> str:
+    """Add ``(void)name;`` for every parameter at the top of each function definition.
+
+    CasADi's generated functions share one signature and leave some parameters unused, which
+    ``-Wextra -Werror`` rejects; the casts make the C clean for onboard builds without a pragma.
+    """
+    out = []
+    for line in source.splitlines():
+        out.append(line)
+        match = _DEFINITION.match(line)
+        if match and match.group(1).strip() not in ("", "void"):
+            names = [re.findall(r"\w+", part)[-1] for part in match.group(1).split(",")]
+            out.append("  " + " ".join(f"(void){name};" for name in names))
+    return "\n".join(out) + "\n"
+
+
+def generate_sources(functions: dict[str, ca.Function], folder: Path, basename: str) -> Path:
+    """Write the self-contained C99 source and header of ``functions`` into ``folder``."""
+    generator = ca.CodeGenerator(f"{basename}.c", {"with_header": True, "verbose": False})
+    for name in sorted(functions):
+        generator.add(functions[name])
+    generator.generate(str(folder) + os.sep)
+    source = folder / f"{basename}.c"
+    source.write_text(mark_parameters_used(source.read_text()))
+    return source
+
+
+def _compile(source: Path, library: Path, cc: str) -> None:
+    cmd = [cc, *CFLAGS, "-o", str(library), str(source), "-lm"]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise BuildError(f"compiler {cc!r} did not run: {exc}") from exc
+    if out.returncode != 0:
+        raise BuildError(f"compiling {source.name} with {cc!r} failed:\n{out.stderr[-2000:]}")
+
+
+def build_library(structure: tuple[int, ...], cache_dir: Path, cc: str) -> tuple[Path, dict[str, ca.Function], str]:
+    """Generate, compile and install the library of ``structure``; reuse it when the key matches."""
+    functions = build_functions(structure)
+    key = cache_key(functions, cc)
+    tag = structure_tag(structure)
+    folder = cache_dir / f"{tag}-{key[:16]}"
+    names = {role: f.name() for role, f in functions.items()}
+    loaded = _load_folder(folder, key, names)
+    if loaded is not None:
+        return folder, loaded, key
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".build-{tag}-", dir=cache_dir))
+    try:
+        source = generate_sources(functions, work, tag)
+        library = work / f"lib{tag}.so"
+        _compile(source, library, cc)
+        manifest = {
+            "key": key,
+            "structure": list(structure),
+            "casadi": ca.__version__,
+            "compiler": compiler_identity(cc),
+            "cflags": list(CFLAGS),
+            "codegen_version": CODEGEN_VERSION,
+            "library": library.name,
+            "library_sha256": _sha256(library),
+            "functions": names,
+        }
+        (work / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        os.chmod(work, 0o755)  # mkdtemp makes it private; the cache is shared like any build output
+        _install(work, folder)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    loaded = _load_folder(folder, key, names)
+    if loaded is None:
+        raise BuildError(f"the library built in {folder} does not load")
+    return folder, loaded, key
+
+
+def _install(work: Path, folder: Path) -> None:
+    """Rename the finished build into place; a stale or broken folder there is moved aside first."""
+    for _ in range(3):
+        try:
+            os.rename(work, folder)
+            return
+        except OSError:
+            if _read_manifest(folder) == _read_manifest(work):
+                return  # another process installed the same build first
+            stale = folder.with_name(f".stale-{folder.name}-{os.getpid()}")
+            try:
+                os.rename(folder, stale)
+            except OSError:
+                continue
+            shutil.rmtree(stale, ignore_errors=True)
+    raise BuildError(f"could not install the build into {folder}")
+
+
+@lru_cache(maxsize=1)
+def _warn_once(message: str) -> None:
+    log.warning(message)
+    warnings.warn(message, BackendWarning, stacklevel=3)
+
+
+def load_backend(structure: tuple[int, ...], prefer: str = "auto", cache_dir: Path | None = None) -> Backend:
+    """The model functions of ``structure``: compiled when a C compiler works, else in process.
+
+    ``prefer``: "auto" (compiled with fallback), "compiled" (raise BuildError if impossible) or
+    "casadi" (in process, no compiler needed).
+    """
+    if prefer not in ("auto", COMPILED, CASADI):
+        raise ValueError(f"prefer must be 'auto', 'compiled' or 'casadi', got {prefer!r}")
+    structure = tuple(int(n) for n in structure)
+    if prefer == CASADI:
+        return Backend(structure, CASADI, build_functions(structure))
+    return _load_compiled(structure, prefer, Path(cache_dir) if cache_dir else default_cache_dir())
+
+
+@lru_cache(maxsize=16)
+def _load_compiled(structure: tuple[int, ...], prefer: str, cache_dir: Path) -> Backend:
+    cc = find_compiler()
+    try:
+        if cc is None:
+            raise BuildError("no C compiler found (tried $CC, cc, gcc)")
+        folder, functions, key = build_library(structure, cache_dir, cc)
+    except BuildError as exc:
+        if prefer == COMPILED:
+            raise
+        _warn_once(f"rlplan: using in-process CasADi instead of compiled C ({exc})".splitlines()[0])
+        return Backend(structure, CASADI, build_functions(structure))
+    return Backend(structure, COMPILED, functions, folder, key)

@@ -1,0 +1,158 @@
+"""The named CasADi functions of one robot structure: what is generated to C and loaded.
+
+Each function has named inputs and outputs; ``build_functions(structure)`` returns them all,
+and ``rlplan.backend`` either compiles them or evaluates them in process.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+
+from . import planar as kin
+from .integration import DOPRI5, chunk, rk_step
+from .model import (
+    base_rates,
+    expressions,
+    partitioned_rates,
+    singularity_index,
+    split_base,
+    structure_tag,
+    velocity_terms,
+)
+
+#: steps per generated integration chunk; longer runs call a chunk repeatedly
+CHUNK_STEPS = 250
+
+
+def _fn(name: str, inputs: dict, outputs: dict) -> ca.Function:
+    # common-subexpression elimination: a quarter to a half fewer instructions here
+    return ca.Function(name, list(inputs.values()), list(outputs.values()), list(inputs), list(outputs), {"cse": True})
+
+
+def _arm_blocks(J_g: ca.SX, structure: tuple[int, ...]) -> list[ca.SX]:
+    """Each arm's own block J_gk of the generalized Jacobian (eq 5, 6)."""
+    blocks, row, col = [], 0, 0
+    for count in structure:
+        blocks.append(J_g[row : row + kin.TASK_DIM, col : col + count])
+        row += kin.TASK_DIM
+        col += count
+    return blocks
+
+
+@lru_cache(maxsize=16)
+def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
+    """Every function rlplan evaluates for this structure, keyed by role."""
+    ex = expressions(structure)
+    q, v, p = ex.sym.q, ex.sym.v, ex.sym.p
+    n = sum(structure)
+    N = kin.TASK_DIM * len(structure)
+    nb = kin.BASE_DOF
+    H_b, H_bm, H_m = split_base(ex.H)
+    c = velocity_terms(q, v, p, structure)
+    tau = ca.SX.sym("tau", n)
+    F_h = ca.SX.sym("F_h", N)
+    J_b, J_m = ex.J[:, :nb], ex.J[:, nb:]
+    bodies = kin.bodies(q, p, structure)
+    Hv = ex.H @ v
+    momentum = ca.vertcat(Hv[: kin.LINEAR_DIM], kin.angular_momentum_about_origin(bodies, q, v))
+    kinetic = 0.5 * ca.dot(v, Hv)
+
+    # free floating (eq 1 with F_b = 0): H vdot + c = [0; tau] + J^T F_h
+    generalized_force = ca.vertcat(ca.SX.zeros(nb), tau) + ex.J.T @ F_h
+    vdot = ca.solve(ex.H, generalized_force - c)
+
+    # computed torque: joint torques that give joint accelerations a with the base floating
+    a = ca.SX.sym("phi_ddot", n)
+    c_b, c_m = c[:nb], c[nb:]
+    base_accel = -ca.solve(H_b, H_bm @ a + c_b)
+    tau_id = H_bm.T @ base_accel + H_m @ a + c_m
+
+    mask_t = ca.SX.sym("mask_task", N)
+    mask_j = ca.SX.sym("mask_joint", n)
+    tag = structure_tag(structure)
+    f = {}
+    f["inertia"] = _fn(f"{tag}_inertia", {"q": q, "p": p}, {"H": ex.H, "H_b": H_b, "H_bm": H_bm, "H_m": H_m})
+    f["velocity_terms"] = _fn(f"{tag}_velocity_terms", {"q": q, "v": v, "p": p}, {"c_b": c_b, "c_m": c_m})
+    f["jacobians"] = _fn(f"{tag}_jacobians", {"q": q, "p": p}, {"J_b": J_b, "J_m": J_m, "J_g": ex.J_g})
+    f["ee_pose"] = _fn(f"{tag}_ee_pose", {"q": q, "p": p}, {"x_h": ex.x_h})
+    f["chain_points"] = _fn(f"{tag}_chain_points", {"q": q, "p": p}, {"points": kin.chain_points(q, p, structure)})
+    f["momentum"] = _fn(f"{tag}_momentum", {"q": q, "v": v, "p": p}, {"h": momentum, "T": kinetic})
+    f["forward_dynamics"] = _fn(f"{tag}_forward_dynamics", {"q": q, "v": v, "tau": tau, "F_h": F_h, "p": p}, {"vdot": vdot})
+    f["inverse_dynamics"] = _fn(f"{tag}_inverse_dynamics", {"q": q, "v": v, "phi_ddot": a, "p": p}, {"tau": tau_id, "vdot_b": base_accel})
+
+    joint_rate, S_joint = partitioned_rates(ex.Htilde_bm, mask_j, ca.SX.sym("u_joint", n), ca.SX.sym("xi_joint", n))
+    reaction_outputs = {"Htilde_bm": ex.Htilde_bm}
+    if ex.Htilde_bh is not None:
+        reaction_outputs["Htilde_bh"] = ex.Htilde_bh
+    f["reaction_rows"] = _fn(f"{tag}_reaction_rows", {"q": q, "p": p}, reaction_outputs)
+
+    # planner rates: state q, input [u; xi_dot], constants [mask; p]
+    def rate_function(name, A, mask, size):
+        u = ca.SX.sym("u", size)
+        xi = ca.SX.sym("xi_dot", size)
+        xdot, S = partitioned_rates(A, mask, u, xi)
+        phi_dot = xdot
+        if A is ex.Htilde_bh:
+            # J_g^-1 loses digits near a dynamic singularity (cond 1e5 on the paper's IV-B path);
+            # projecting onto null(Htilde_bm) keeps the plan reactionless to rounding whatever
+            # J_g's conditioning, and moves xdot_h only by the error the solve made anyway
+            phi_dot = ca.solve(ex.J_g, xdot)
+            phi_dot = phi_dot - ex.Htilde_bm.T @ ca.solve(ex.Htilde_bm @ ex.Htilde_bm.T, ex.Htilde_bm @ phi_dot)
+        qdot = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
+        return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
+
+    def acceleration_function(name, rate):
+        # qddot = d/dt qdot(q, w(t)) = dqdot/dq qdot + dqdot/dw wdot, one forward directional derivative
+        qq, ww, CC = (ca.SX.sym(rate.name_in(i), rate.size_in(i)) for i in range(3))
+        wdot = ca.SX.sym("wdot", ww.shape)
+        qdot = rate(qq, ww, CC)[0]
+        qddot = ca.jtimes(qdot, ca.vertcat(qq, ww), ca.vertcat(qdot, wdot))
+        return _fn(name, {"q": qq, "w": ww, "wdot": wdot, "C": CC}, {"qddot": qddot})
+
+    planners = {"joint": rate_function(f"{tag}_joint_rate", ex.Htilde_bm, mask_j, n)}
+    if ex.Htilde_bh is not None and N == n:
+        planners["task"] = rate_function(f"{tag}_task_rate", ex.Htilde_bh, mask_t, N)
+    for level, rate in planners.items():
+        f[f"{level}_rate"] = rate
+        f[f"{level}_accel"] = acceleration_function(f"{tag}_{level}_accel", rate)
+        f[f"{level}_chunk"] = chunk(rk_step(DOPRI5, rate, f"{tag}_{level}_rk"), CHUNK_STEPS, f"{tag}_{level}_chunk")
+
+    # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
+    indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
+    if ex.Htilde_bh is not None:
+        indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
+    indices["S_J_g"] = singularity_index(ex.J_g)
+    indices["S_J_g_arms"] = ca.vertcat(*[singularity_index(block) for block in _arm_blocks(ex.J_g, structure)])
+    observed = {
+        "x_h": ex.x_h,
+        "xdot_h": ex.J @ v,
+        "residual": ex.Htilde_bm @ v[nb:],
+        "h": momentum,
+        "T": kinetic,
+        **{k: val for k, val in indices.items() if k in ("S_J_g", "S_J_g_arms")},
+    }
+    f["observe"] = _fn(f"{tag}_observe", {"q": q, "v": v, "p": p}, observed)
+    f["singularity"] = _fn(f"{tag}_singularity", {"q": q, "mask_task": mask_t, "mask_joint": mask_j, "p": p}, indices)
+
+    # simulator: state [q; v]; input w = reference [q_d; qdot_d; qddot_d] (joints);
+    # constants [K_p; K_d; feedforward flag; p]
+    q_d, qd_d, qdd_d = (ca.SX.sym(s, n) for s in ("phi_d", "phi_dot_d", "phi_ddot_d"))
+    K_p, K_d, feedforward = ca.SX.sym("K_p", n), ca.SX.sym("K_d", n), ca.SX.sym("feedforward")
+    phi, phi_dot = q[nb:], v[nb:]
+    error, error_dot = q_d - phi, qd_d - phi_dot
+    pd = K_p * error + K_d * error_dot  # eq 13
+    tau_ct = ca.substitute(tau_id, a, qdd_d + pd)  # inverse dynamics feed-forward plus PD
+    tau_cmd = feedforward * tau_ct + (1 - feedforward) * pd
+    controller_inputs = {"q": q, "v": v, "w": ca.vertcat(q_d, qd_d, qdd_d), "C": ca.vertcat(K_p, K_d, feedforward, p)}
+    f["controller"] = _fn(f"{tag}_controller", controller_inputs, {"tau": tau_cmd})
+    vdot_closed = ca.substitute(vdot, ca.vertcat(tau, F_h), ca.vertcat(tau_cmd, ca.SX.zeros(N)))
+    sim_rate = _fn(
+        f"{tag}_sim_rate",
+        {"y": ca.vertcat(q, v), "w": ca.vertcat(q_d, qd_d, qdd_d), "C": ca.vertcat(K_p, K_d, feedforward, p)},
+        {"ydot": ca.vertcat(v, vdot_closed), "tau": tau_cmd},
+    )
+    f["sim_rate"] = sim_rate
+    f["sim_chunk"] = chunk(rk_step(DOPRI5, sim_rate, f"{tag}_sim_rk"), CHUNK_STEPS, f"{tag}_sim_chunk")
+    return f

@@ -1,0 +1,203 @@
+r"""The symbolic floating-base model (CasADi SX), derived once per robot structure.
+
+Every quantity is a ``casadi.Function`` of the configuration ``q``, the velocity ``v`` and the
+robot parameters ``p`` (``Robot.parameters()``). Symbol table (planar sizes; k arms, n joints,
+N = 3k task coordinates):
+
+==================  =====================  ==========  ==================================================  ========
+paper               code                   shape       meaning                                             equation
+==================  =====================  ==========  ==================================================  ========
+H                   ``H``                  (3+n, 3+n)  system mass matrix                                  1
+H_b                 ``H_b``                (3, 3)      base inertia block                                  1
+H_bm                ``H_bm``               (3, n)      base-manipulator coupling inertia                   1, 2a
+H_m                 ``H_m``                (n, n)      manipulator inertia block                           1, 2a
+c_b                 ``c_b``                (3,)        base velocity-dependent terms                       1
+c_m                 ``c_m``                (n,)        manipulator velocity-dependent terms                1
+J_b                 ``J_b``                (N, 3)      end-effector twists from the base twist             1, 2a
+J_m                 ``J_m``                (N, n)      end-effector twists from the joint rates            1, 2a
+J_g                 ``J_g``                (N, n)      generalized Jacobian, J_m - J_b H_b^-1 H_bm         5, 6, 8
+\tilde H_bm         ``Htilde_bm``          (1, n)      reaction-null-space rows                            3b, 4
+\tilde H_bh         ``Htilde_bh``          (1, N)      task-level reactionless rows, Htilde_bm J_g^-1      7, 8
+S                   ``S``                  scalar      singularity index sqrt(det(A A^T))                  14
+x_h                 ``x_h``                (N,)        end-effector poses (x, y, theta) per arm            --
+\dot x_h            ``xdot_h``             (N,)        end-effector twists                                 5, 6
+\dot\xi             ``xi_dot``             (N,)|(n,)   null-space velocity                                 9, 15, 17
+==================  =====================  ==========  ==================================================  ========
+
+``SYMBOLS`` holds this table as data; a test checks it against the exported functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+
+from . import planar as kin
+from .robot import n_parameters
+
+#: (paper symbol, code name, function that outputs it, equation)
+SYMBOLS = (
+    ("H", "H", "inertia", "1"),
+    ("H_b", "H_b", "inertia", "1"),
+    ("H_bm", "H_bm", "inertia", "1, 2a"),
+    ("H_m", "H_m", "inertia", "1, 2a"),
+    ("c_b", "c_b", "velocity_terms", "1"),
+    ("c_m", "c_m", "velocity_terms", "1"),
+    ("J_b", "J_b", "jacobians", "1, 2a"),
+    ("J_m", "J_m", "jacobians", "1, 2a"),
+    ("J_g", "J_g", "jacobians", "5, 6, 8"),
+    (r"\tilde H_bm", "Htilde_bm", "reaction_rows", "3b, 4"),
+    (r"\tilde H_bh", "Htilde_bh", "reaction_rows", "7, 8"),
+    ("x_h", "x_h", "ee_pose", "--"),
+)
+
+
+def structure_tag(structure: tuple[int, ...]) -> str:
+    """A C-identifier-safe name of a structure, e.g. (3, 3) -> 'p2_a3_3'."""
+    return "p2_a" + "_".join(str(n) for n in structure)
+
+
+@dataclass(frozen=True)
+class Symbols:
+    q: ca.SX
+    v: ca.SX
+    p: ca.SX
+
+
+def make_symbols(structure: tuple[int, ...]) -> Symbols:
+    n = sum(structure)
+    return Symbols(
+        q=ca.SX.sym("q", kin.BASE_DOF + n),
+        v=ca.SX.sym("v", kin.BASE_DOF + n),
+        p=ca.SX.sym("p", n_parameters(structure)),
+    )
+
+
+def mass_matrix(q: ca.SX, p: ca.SX, structure: tuple[int, ...]) -> ca.SX:
+    """H (eq 1): sum over bodies of m J_v^T J_v + I J_omega^T J_omega."""
+    H = 0
+    for body in kin.bodies(q, p, structure):
+        J_v, J_w = kin.body_jacobians(body, q)
+        H += body.mass * (J_v.T @ J_v) + body.inertia * (J_w.T @ J_w)
+    return H
+
+
+def split_base(M: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(H_b, H_bm, H_m) blocks of the mass matrix (eq 1)."""
+    b = kin.BASE_DOF
+    return M[:b, :b], M[:b, b:], M[b:, b:]
+
+
+def velocity_terms(q: ca.SX, v: ca.SX, p: ca.SX, structure: tuple[int, ...]) -> ca.SX:
+    """c(q, v) (eq 1): sum over bodies of m J_v^T (Jdot_v v).
+
+    In the plane a body's angular velocity is a sum of rates, so Jdot_omega = 0 and there is
+    no gyroscopic term; Jdot_v v is the CoM's velocity-dependent acceleration, a directional
+    derivative (six times fewer instructions than differentiating H).
+    """
+    assert kin.VELOCITY_IS_QDOT
+    c = 0
+    for body in kin.bodies(q, p, structure):
+        J_v, _ = kin.body_jacobians(body, q)
+        c += body.mass * (J_v.T @ ca.jtimes(J_v @ v, q, v))
+    return c
+
+
+def generalized_jacobian(H: ca.SX, J: ca.SX) -> ca.SX:
+    """J_g = J_m - J_b H_b^-1 H_bm (eq 5, 6, 8), with the coupling blocks' minus sign (NOTES)."""
+    H_b, H_bm, _ = split_base(H)
+    b = kin.BASE_DOF
+    J_b, J_m = J[:, :b], J[:, b:]
+    return J_m - J_b @ ca.solve(H_b, H_bm)
+
+
+def reaction_rows(H: ca.SX) -> ca.SX:
+    """Htilde_bm = H_bmomega - H_bc H_bv^-1 H_bmv (eq 3b, read as in NOTES)."""
+    H_b, H_bm, _ = split_base(H)
+    lin = kin.LINEAR_DIM
+    H_bv, H_bc = H_b[:lin, :lin], H_b[lin:, :lin]
+    H_bmv, H_bmw = H_bm[:lin, :], H_bm[lin:, :]
+    return H_bmw - H_bc @ ca.solve(H_bv, H_bmv)
+
+
+def task_rows(Htilde_bm: ca.SX, J_g: ca.SX) -> ca.SX:
+    """Htilde_bh = Htilde_bm J_g^-1 (eq 8); least squares when J_g has more rows than columns."""
+    rows, cols = J_g.shape
+    if rows == cols:
+        return ca.solve(J_g.T, Htilde_bm.T).T
+    if rows > cols:
+        # J_g^+ = (J_g^T J_g)^-1 J_g^T; Htilde_bh J_g = Htilde_bm still holds with full column rank
+        return ca.solve(J_g.T @ J_g, Htilde_bm.T).T @ J_g.T
+    raise ValueError("the task-level rows need J_g with at least as many rows as joints")
+
+
+def singularity_index(A: ca.SX) -> ca.SX:
+    """S = sqrt(det(A A^T)) (eq 14), of the short side's Gram matrix; for square A, |det A|.
+
+    A tall A (more rows than columns) uses A^T A: A A^T would be rank-deficient, always 0.
+    Beyond 3 x 3 a symbolic determinant grows factorially, so S is the product of |R_ii| of
+    a QR factorisation instead (the same value: det(A^T A) = det(R)^2).
+    """
+    tall = A.shape[0] > A.shape[1]
+    M = A if tall else A.T
+    if M.shape[1] <= 3:
+        return ca.sqrt(ca.fmax(ca.det(M.T @ M), 0))
+    _, R = ca.qr(M)
+    diagonal = ca.diag(R)
+    S = 1
+    for i in range(diagonal.numel()):
+        S = S * ca.fabs(diagonal[i])
+    return S
+
+
+def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Rates that satisfy A xdot = 0 with the independent entries prescribed (eq 10, 11, 15, 16, 17).
+
+    ``mask`` is 1 at independent coordinates (taking ``u``), 0 at dependent ones, which are
+    xdot^d = -(A^d)^+ A^i xdot^i + (E - (A^d)^+ A^d) xi_dot^d. The masked matrix
+    A_d = A diag(1 - mask) has zero columns at the independent coordinates, so its
+    pseudo-inverse A_d^T (A_d A_d^T)^-1 is (A^d)^+ padded with zero rows, and one generated
+    function serves every partition. Returns (xdot, S(A^d)).
+    """
+    dependent = 1 - mask
+    A_d = A @ ca.diag(dependent)
+    gram = A_d @ A_d.T
+    x_i = mask * u
+    z = dependent * xi_dot
+    x_d = -A_d.T @ ca.solve(gram, A @ x_i)
+    x_null = z - A_d.T @ ca.solve(gram, A_d @ z)
+    return x_i + x_d + x_null, singularity_index(A_d)
+
+
+def base_rates(H: ca.SX, phi_dot: ca.SX) -> ca.SX:
+    """Base twist from zero total momentum: H_b v_b + H_bm phi_dot = 0 (eq 1, free floating)."""
+    H_b, H_bm, _ = split_base(H)
+    return -ca.solve(H_b, H_bm @ phi_dot)
+
+
+@dataclass(frozen=True)
+class Expressions:
+    """Every derived quantity as an SX expression in (q, v, p), shared by all functions."""
+
+    structure: tuple[int, ...]
+    sym: Symbols
+    H: ca.SX
+    J: ca.SX
+    J_g: ca.SX
+    Htilde_bm: ca.SX
+    Htilde_bh: ca.SX | None
+    x_h: ca.SX
+
+
+@lru_cache(maxsize=32)
+def expressions(structure: tuple[int, ...]) -> Expressions:
+    sym = make_symbols(structure)
+    H = mass_matrix(sym.q, sym.p, structure)
+    J = kin.ee_twist_jacobian(sym.q, sym.p, structure)
+    J_g = generalized_jacobian(H, J)
+    Htilde_bm = reaction_rows(H)
+    n, N = sum(structure), kin.TASK_DIM * len(structure)
+    Htilde_bh = task_rows(Htilde_bm, J_g) if N >= n else None
+    return Expressions(structure, sym, H, J, J_g, Htilde_bm, Htilde_bh, kin.ee_pose(sym.q, sym.p, structure))

@@ -1,0 +1,86 @@
+"""A plan as data: everything a planner produced, saved and loaded losslessly."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+OK, SINGULAR, INACCURATE = "ok", "singular", "inaccurate"
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Why and where a planner stopped early.
+
+    reason : "singular" (S fell below the threshold) or "inaccurate" (the step error estimate
+             exceeded the tolerance even at the finest step)
+    time : s; q : configuration at the last valid point; S : value of the index there;
+    matrix : which matrix ("Htilde_bh^d" or "Htilde_bm^d")
+    """
+
+    reason: str
+    time: float
+    q: np.ndarray
+    S: float
+    matrix: str
+    segment: int
+
+    def describe(self) -> str:
+        return (f"{self.reason} at t = {self.time:.3f} s in segment {self.segment}: "
+                f"S({self.matrix}) = {self.S:.3e}")
+
+
+@dataclass(frozen=True)
+class SegmentRecord:
+    """One planned segment: level, independent coordinates and its time span (s)."""
+
+    level: str
+    independent: tuple[str, ...]
+    t0: float
+    t1: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A reactionless plan sampled on its time grid (rows are time points).
+
+    t : (M,) s; q : (M, 3+n) base pose (x_b, y_b, theta_b) and joint angles; qdot, qddot : (M, 3+n)
+    their rates;
+    x_h, xdot_h : (M, N) end-effector poses and twists; S : (M,) singularity index of the
+    active partition (eq 14); S_J_g : (M,) and S_J_g_arms : (M, k) dynamic singularity indices;
+    segment : (M,) index of the segment each row belongs to (a boundary appears twice, once
+    per segment); residual : (M,) |Htilde_bm phi_dot| (zero for a reactionless plan);
+    error : (M,) step error estimates.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    qddot: np.ndarray
+    x_h: np.ndarray
+    xdot_h: np.ndarray
+    S: np.ndarray
+    S_J_g: np.ndarray
+    S_J_g_arms: np.ndarray
+    segment: np.ndarray
+    residual: np.ndarray
+    error: np.ndarray
+    segments: tuple[SegmentRecord, ...]
+    status: str
+    stop: Stop | None
+    backend: str
+    scenario_hash: str = ""
+    clearance: "object | None" = field(default=None)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self.q[:, 3:]
+
+    @property
+    def phi_dot(self) -> np.ndarray:
+        return self.qdot[:, 3:]

@@ -1,0 +1,284 @@
+"""The paper's planners: task level (eq 10, 11, 15, 16) and joint level (eq 4, 17), in segments.
+
+A plan is a sequence of segments. In each, the independent coordinates follow quintic
+profiles (eq 12) through optional via points, the dependent ones come from the reactionless
+rows (Htilde_bh at task level, Htilde_bm at joint level) with an optional null-space velocity
+xi_dot, joint rates from J_g, and the base twist from momentum conservation. The state is
+integrated with Dormand-Prince 5(4) in generated chunks; the step is refined where its error
+estimate exceeds the tolerance, and the segment stops, with a result that says so, where the
+singularity index S of the dependent block falls below the threshold. No returned point was
+computed through a singular matrix.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import planar as kin
+from .backend import Backend
+from .coordinates import coordinate_index, coordinate_names, mask_of
+from .errors import PlanError, ScenarioError
+from .functions import CHUNK_STEPS
+from .integration import DOPRI5
+from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop
+from .profiles import Knot, PiecewiseQuintic
+
+MATRIX = {"task": "Htilde_bh^d", "joint": "Htilde_bm^d"}
+
+
+@dataclass(frozen=True)
+class ViaPoint:
+    """An intermediate point of a segment (eq 16): time from the segment start (s), positions
+    and velocities of some independent coordinates (velocities default to zero)."""
+
+    time: float
+    position: Mapping[str, float]
+    velocity: Mapping[str, float] = field(default_factory=dict)
+
+
+XiDot = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    """One segment of a plan.
+
+    level : "task" or "joint"; duration : s; independent : coordinate names (coordinates.py)
+    end : end positions of independent coordinates (m or rad; a coordinate not listed holds its
+          start value); end_velocity : their end velocities (default 0)
+    start_velocity : start velocities (default: the actual velocity at the segment start)
+    via : intermediate points (eq 16); xi_dot : null-space velocity, a function of time from the
+          segment start returning one value per coordinate of the level (eq 15, 17), or None
+    """
+
+    level: str
+    duration: float
+    independent: tuple[str, ...]
+    end: Mapping[str, float] = field(default_factory=dict)
+    end_velocity: Mapping[str, float] = field(default_factory=dict)
+    start_velocity: Mapping[str, float] | None = None
+    via: tuple[ViaPoint, ...] = ()
+    xi_dot: XiDot | None = None
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """dt : output step (s); S_min : absolute threshold on S of the dependent block (eq 14);
+    S_relative : threshold as a fraction of S at the segment start (the larger of the two
+    applies: S's units and scale differ between robots and partitions); tolerance : largest accepted step error estimate (rad or m); max_refinements : how many times
+    a segment's step may be halved to meet the tolerance."""
+
+    dt: float = 0.01
+    S_min: float = 1e-6
+    S_relative: float = 0.01
+    tolerance: float = 1e-10
+    max_refinements: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "S_min", "S_relative", "tolerance"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ScenarioError(f"planner.{name}", f"must be a positive number, got {value!r}")
+        if not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 10):
+            raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 10], got {self.max_refinements!r}")
+
+
+def _coordinates(level: str, backend: Backend, q: np.ndarray, qdot: np.ndarray, p: np.ndarray):
+    """Positions and velocities of the level's coordinates at (q, qdot)."""
+    if level == "joint":
+        return q[kin.BASE_DOF:].copy(), qdot[kin.BASE_DOF:].copy()
+    out = backend["observe"](q=q, v=qdot, p=p)
+    return np.asarray(out["x_h"]).ravel(), np.asarray(out["xdot_h"]).ravel()
+
+
+def _profiles(spec: SegmentSpec, structure, x0, xdot0, field_name: str) -> dict[int, PiecewiseQuintic]:
+    """Resolved piecewise quintic of every independent coordinate, keyed by coordinate index."""
+    level = spec.level
+    names = coordinate_names(level, structure)
+    known = set(spec.independent)
+    for table_name in ("end", "end_velocity", "start_velocity"):
+        for key in (getattr(spec, table_name) or {}):
+            if key not in known:
+                coordinate_index(level, structure, key, f"{field_name}.{table_name}.{key}")
+                raise ScenarioError(f"{field_name}.{table_name}.{key}", "is not an independent coordinate of this segment")
+    times = [0.0] + [via.time for via in spec.via] + [spec.duration]
+    for a, b in zip(times, times[1:]):
+        if not b > a:
+            raise ScenarioError(f"{field_name}.via", f"via times must lie strictly inside (0, duration={spec.duration}) "
+                                                     f"and increase; got {times[1:-1]}")
+    for j, via in enumerate(spec.via):
+        for key in list(via.position) + list(via.velocity):
+            if key not in known:
+                coordinate_index(level, structure, key, f"{field_name}.via[{j}].{key}")
+                raise ScenarioError(f"{field_name}.via[{j}].{key}", "is not an independent coordinate of this segment")
+            if key in via.velocity and key not in via.position:
+                raise ScenarioError(f"{field_name}.via[{j}].velocity.{key}", "a via velocity needs a via position")
+    start_velocity = spec.start_velocity or {}
+    profiles = {}
+    for name in spec.independent:
+        i = names.index(name)
+        knots = [Knot(0.0, float(x0[i]), float(start_velocity.get(name, xdot0[i])))]
+        for via in spec.via:
+            if name in via.position:
+                knots.append(Knot(via.time, float(via.position[name]), float(via.velocity.get(name, 0.0))))
+        knots.append(Knot(spec.duration, float(spec.end.get(name, x0[i])), float(spec.end_velocity.get(name, 0.0))))
+        profiles[i] = PiecewiseQuintic(tuple(knots))
+    return profiles
+
+
+def _xi(xi_dot: XiDot, t: np.ndarray, size: int) -> np.ndarray:
+    xi = np.asarray(xi_dot(t), dtype=float)
+    if xi.shape != (len(t), size) or not np.all(np.isfinite(xi)):
+        raise PlanError(f"xi_dot must return finite values of shape (len(t), {size}), got shape {xi.shape}")
+    return xi
+
+
+def _inputs(profiles, xi_dot: XiDot | None, size: int, t: np.ndarray, derivative: bool = False) -> np.ndarray:
+    """w = [u; xi_dot] at times t from the segment start, (len(t), 2*size); its rate when ``derivative``."""
+    w = np.zeros((len(t), 2 * size))
+    for i, profile in profiles.items():
+        w[:, i] = profile.evaluate(t)[2 if derivative else 1]
+    if xi_dot is not None:
+        if derivative:  # xi_dot is any user function: central differences, accurate to ~1e-10
+            delta = 1e-5
+            w[:, size:] = (_xi(xi_dot, t + delta, size) - _xi(xi_dot, t - delta, size)) / (2 * delta)
+        else:
+            w[:, size:] = _xi(xi_dot, t, size)
+    return w
+
+
+@dataclass(frozen=True)
+class _Run:
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    S: np.ndarray
+    err: np.ndarray
+    bad: int | None  # first index that failed, or None
+    reason: str | None
+
+
+def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, duration, steps, options) -> _Run:
+    size = len(mask)
+    h = duration / steps
+    t = h * np.arange(steps + 1)
+    stage = DOPRI5.sample_times()
+    w_stage = _inputs(profiles, xi_dot, size, (t[:-1, None] + h * stage[None, :]).ravel())
+    W = w_stage.reshape(steps, len(stage) * 2 * size).T  # column j: step j's stage inputs, stage after stage
+    C = np.concatenate([mask, p])
+    rate, chunk = backend[f"{level}_rate"], backend[f"{level}_chunk"]
+    k1, S0 = rate(q0, _inputs(profiles, xi_dot, size, t[:1])[0], C)
+    threshold = max(options.S_min, options.S_relative * float(S0)) if np.isfinite(float(S0)) else options.S_min
+    y, k = np.asarray(q0, float), np.asarray(k1).ravel()
+    qs, qdots, Ss, errs = [y[:, None]], [k[:, None]], [np.array([float(S0)])], [np.array([0.0])]
+    for start in range(0, steps, CHUNK_STEPS):
+        block = W[:, start : start + CHUNK_STEPS]
+        used = block.shape[1]
+        if used < CHUNK_STEPS:  # pad the last chunk by repeating its final inputs; the extra steps are discarded
+            block = np.hstack([block, np.repeat(block[:, -1:], CHUNK_STEPS - used, axis=1)])
+        out = chunk(y, k, block, C, h)
+        Y, K, S, E = (np.asarray(o)[:, :used] for o in out)
+        qs.append(Y), qdots.append(K), Ss.append(S.ravel()), errs.append(E.ravel())
+        y, k = Y[:, -1], K[:, -1]
+        if not (np.all(np.isfinite(Y)) and np.all(S > threshold) and np.all(E <= options.tolerance)):
+            break
+    q, qdot = np.hstack(qs).T, np.hstack(qdots).T
+    S, err = np.concatenate(Ss), np.concatenate(errs)
+    n_out = len(S)
+    finite = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(qdot), axis=1) & np.isfinite(S) & np.isfinite(err)
+    singular = ~finite | (S <= threshold)
+    inaccurate = err > options.tolerance
+    bad_s = int(np.argmax(singular)) if singular.any() else None
+    bad_e = int(np.argmax(inaccurate)) if inaccurate.any() else None
+    bad, reason = None, None
+    if bad_s is not None and (bad_e is None or bad_s <= bad_e):
+        bad, reason = bad_s, SINGULAR
+    elif bad_e is not None:
+        bad, reason = bad_e, INACCURATE
+    return _Run(t[:n_out], q, qdot, S, err, bad, reason)
+
+
+def plan_segments(
+    backend: Backend,
+    p: np.ndarray,
+    q0: np.ndarray,
+    segments: tuple[SegmentSpec, ...],
+    options: PlannerOptions = PlannerOptions(),
+    qdot0: np.ndarray | None = None,
+    scenario_hash: str = "",
+) -> Plan:
+    """Plan ``segments`` one after the other from configuration ``q0`` (at rest unless ``qdot0``)."""
+    structure = backend.structure
+    n_q = kin.BASE_DOF + sum(structure)
+    q0 = np.asarray(q0, dtype=float)
+    if q0.shape != (n_q,) or not np.all(np.isfinite(q0)):
+        raise PlanError(f"q0 must be {n_q} finite numbers (base pose and joint angles), got {q0!r}")
+    qdot = np.zeros(n_q) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    if not segments:
+        raise ScenarioError("segments", "a plan needs at least one segment")
+    q, t_offset = q0, 0.0
+    pieces, records, stop = [], [], None
+    for s, spec in enumerate(segments):
+        field_name = f"segments[{s}]"
+        if spec.level not in MATRIX or f"{spec.level}_rate" not in backend:
+            raise ScenarioError(f"{field_name}.level", f"{spec.level!r} is not available for this robot "
+                                                       f"(task level needs 3 joints per arm)")
+        if not (math.isfinite(spec.duration) and spec.duration > 0):
+            raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
+        mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+        x0, xdot0 = _coordinates(spec.level, backend, q, qdot, p)
+        profiles = _profiles(spec, structure, x0, xdot0, field_name)
+        base_steps = max(1, round(spec.duration / options.dt))
+        for refinement in range(options.max_refinements + 1):
+            factor = 2**refinement
+            run = _integrate(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration, base_steps * factor, options)
+            if run.reason != INACCURATE or refinement == options.max_refinements:
+                break
+        last = run.bad - 1 if run.bad is not None else len(run.t) - 1
+        # keep the output grid; the last valid fine point closes the plan when it stops early
+        index = np.arange(0, last + 1, factor)
+        if run.bad is not None and (len(index) == 0 or index[-1] != last) and last >= 0:
+            index = np.append(index, last)
+        if len(index):
+            t_rel = run.t[index]
+            size = len(mask)
+            accel = backend[f"{spec.level}_accel"].map(len(index))
+            qddot = np.asarray(accel(run.q[index].T, _inputs(profiles, spec.xi_dot, size, t_rel).T,
+                                     _inputs(profiles, spec.xi_dot, size, t_rel, derivative=True).T,
+                                     np.concatenate([mask, p]))).T
+            pieces.append((s, t_rel + t_offset, run.q[index], run.qdot[index], run.S[index], run.err[index], qddot))
+        records.append(SegmentRecord(spec.level, tuple(spec.independent), t_offset, t_offset + (run.t[last] if last >= 0 else 0.0)))
+        if run.bad is not None:
+            at = max(last, 0)
+            stop = Stop(run.reason, float(run.t[run.bad] + t_offset), run.q[at].copy(),
+                        float(run.S[run.bad]) if np.isfinite(run.S[run.bad]) else 0.0, MATRIX[spec.level], s)
+            break
+        q, qdot = run.q[-1], run.qdot[-1]
+        t_offset += spec.duration
+    return _assemble(backend, p, pieces, tuple(records), stop, scenario_hash)
+
+
+def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
+    if not pieces:
+        raise PlanError(f"the plan stopped before its first step: {stop.describe() if stop else 'no points'}")
+    t = np.concatenate([piece[1] for piece in pieces])
+    q = np.vstack([piece[2] for piece in pieces])
+    qdot = np.vstack([piece[3] for piece in pieces])
+    S = np.concatenate([piece[4] for piece in pieces])
+    err = np.concatenate([piece[5] for piece in pieces])
+    qddot = np.vstack([piece[6] for piece in pieces])
+    segment = np.concatenate([np.full(len(piece[1]), piece[0]) for piece in pieces])
+    observe = backend["observe"].map(len(t))
+    out = observe(q=q.T, v=qdot.T, p=p)
+    return Plan(
+        t=t, q=q, qdot=qdot, qddot=qddot,
+        x_h=np.asarray(out["x_h"]).T, xdot_h=np.asarray(out["xdot_h"]).T,
+        S=S, S_J_g=np.asarray(out["S_J_g"]).ravel(), S_J_g_arms=np.asarray(out["S_J_g_arms"]).T,
+        segment=segment, residual=np.abs(np.asarray(out["residual"])).ravel(), error=err,
+        segments=records, status=stop.reason if stop else OK, stop=stop,
+        backend=backend.kind, scenario_hash=scenario_hash,
+    )

@@ -1,0 +1,436 @@
+"""Scenario files (TOML): a robot, an object, a start, and the segments of a plan.
+
+A file holds shared top-level tables and any number of named cases under ``[cases.NAME]``;
+a case's tables are merged over the top-level ones (its ``segments`` replace them). Unknown
+keys and invalid values are rejected with the key's dotted path and the reason. Units are SI
+(m, kg, kg m^2, s, rad); angles may be given in degrees only through keys ending in ``_deg``.
+The shipped ``paper`` scenario holds the paper's robot and its five cases.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .coordinates import LEVELS
+from .errors import ScenarioError
+from .ik import BRANCHES, arm_ik
+from .planner import PlannerOptions, SegmentSpec, ViaPoint
+from .robot import Arm, Base, Link, Robot
+
+BUILTIN = ("paper",)
+TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "control", "segments", "cases", "case"}
+
+
+# ---------------------------------------------------------------- reading helpers
+
+def _check_keys(table, path: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
+    if not isinstance(table, Mapping):
+        raise ScenarioError(path, f"must be a table, got {type(table).__name__}")
+    for key in table:
+        if key not in allowed:
+            raise ScenarioError(f"{path}.{key}" if path else key, f"unknown key; expected one of {', '.join(sorted(allowed))}")
+    for key in required:
+        if key not in table:
+            raise ScenarioError(f"{path}.{key}" if path else key, "is required")
+    return dict(table)
+
+
+def _number(value, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(path, f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(path, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _vector(value, path: str, length: int | None = None) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError(path, f"must be a list of numbers, got {value!r}")
+    if length is not None and len(value) != length:
+        raise ScenarioError(path, f"must have {length} numbers, got {len(value)}")
+    return tuple(_number(v, f"{path}[{i}]") for i, v in enumerate(value))
+
+
+def _angle(table: dict, key: str, path: str, default: float | None = None) -> float:
+    """An angle given as ``key`` (rad) or ``key_deg`` (degrees), not both."""
+    rad, deg = table.get(key), table.get(f"{key}_deg")
+    if rad is not None and deg is not None:
+        raise ScenarioError(f"{path}.{key}", f"give {key} or {key}_deg, not both")
+    if deg is not None:
+        return math.radians(_number(deg, f"{path}.{key}_deg"))
+    if rad is not None:
+        return _number(rad, f"{path}.{key}")
+    if default is None:
+        raise ScenarioError(f"{path}.{key}", "is required")
+    return default
+
+
+def _string(value, path: str, choices=None) -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(path, f"must be a string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise ScenarioError(path, f"must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def _wrapped(build, path: str):
+    """Run a dataclass constructor and put ``path`` in front of the field it complains about."""
+    try:
+        return build()
+    except ScenarioError as exc:
+        raise exc.within(path) from None
+
+
+# ---------------------------------------------------------------- the parts
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The object to capture: a disk spinning at ``spin_rate`` (rad/s) about ``center`` (m).
+
+    grapple : one point per arm (m), their positions at the capture instant.
+    """
+
+    center: tuple[float, float]
+    radius: float
+    spin_rate: float
+    grapple: tuple[tuple[float, float], ...]
+
+    def grapple_velocity(self, k: int) -> tuple[float, float]:
+        """Velocity (m/s) of grapple point k: omega x (g - c)."""
+        gx, gy = self.grapple[k]
+        cx, cy = self.center
+        return (-self.spin_rate * (gy - cy), self.spin_rate * (gx - cx))
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """Tracking control for simulation: "pd" (eq 13) or "computed_torque"; gains per joint."""
+
+    law: str = "pd"
+    kp: float = 49.0
+    kd: float = 16.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A resolved, validated scenario: everything needed to plan and simulate one case."""
+
+    name: str
+    case: str
+    description: str
+    robot: Robot
+    object: ObjectSpec | None
+    base_pose: tuple[float, float, float]
+    q0: np.ndarray = field(repr=False)
+    segments: tuple[SegmentSpec, ...] = field(repr=False)
+    planner: PlannerOptions
+    control: ControlSpec
+    resolved: dict = field(repr=False)
+    hash: str = ""
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}:{self.case}" if self.case else self.name
+
+    @property
+    def duration(self) -> float:
+        return sum(s.duration for s in self.segments)
+
+
+def _robot(table, path="robot") -> Robot:
+    t = _check_keys(table, path, {"base", "arms"}, {"base", "arms"})
+    b = _check_keys(t["base"], f"{path}.base", {"mass", "inertia", "size"}, {"mass", "inertia"})
+    base = _wrapped(lambda: Base(_number(b["mass"], f"{path}.base.mass"), _number(b["inertia"], f"{path}.base.inertia"),
+                                 _vector(b.get("size", [1.0, 1.0]), f"{path}.base.size", 2)), f"{path}.base")
+    if not isinstance(t["arms"], list) or not t["arms"]:
+        raise ScenarioError(f"{path}.arms", "must be a non-empty list of arms")
+    arms = []
+    for a, arm_table in enumerate(t["arms"]):
+        ap = f"{path}.arms[{a}]"
+        at = _check_keys(arm_table, ap, {"name", "mount", "mount_angle", "mount_angle_deg", "links"}, {"mount", "links"})
+        if not isinstance(at["links"], list) or not at["links"]:
+            raise ScenarioError(f"{ap}.links", "must be a non-empty list of links")
+        links = []
+        for i, link_table in enumerate(at["links"]):
+            lp = f"{ap}.links[{i}]"
+            lt = _check_keys(link_table, lp, {"length", "mass", "inertia", "com"}, {"length", "mass", "inertia"})
+            length = _number(lt["length"], f"{lp}.length")
+            com = _number(lt["com"], f"{lp}.com") if "com" in lt else length / 2
+            links.append(_wrapped(lambda: Link(length, _number(lt["mass"], f"{lp}.mass"), _number(lt["inertia"], f"{lp}.inertia"), com), lp))
+        name = _string(at.get("name", f"arm{a + 1}"), f"{ap}.name")
+        arms.append(_wrapped(lambda: Arm(name, _vector(at["mount"], f"{ap}.mount", 2), _angle(at, "mount_angle", ap, math.pi / 2), tuple(links)), ap))
+    return _wrapped(lambda: Robot(base, tuple(arms)), path)
+
+
+def _object(table, n_arms: int, path="object") -> ObjectSpec:
+    t = _check_keys(table, path, {"center", "radius", "spin_rate", "spin_rate_deg", "grapple"}, {"center", "radius", "grapple"})
+    radius = _number(t["radius"], f"{path}.radius")
+    if radius <= 0:
+        raise ScenarioError(f"{path}.radius", f"must be positive, got {radius}")
+    if not isinstance(t["grapple"], list) or len(t["grapple"]) != n_arms:
+        raise ScenarioError(f"{path}.grapple", f"must list one [x, y] point per arm ({n_arms})")
+    grapple = tuple(_vector(g, f"{path}.grapple[{k}]", 2) for k, g in enumerate(t["grapple"]))
+    return ObjectSpec(_vector(t["center"], f"{path}.center", 2), radius, _angle(t, "spin_rate", path, 0.0), grapple)
+
+
+def _start(table, robot: Robot, path="start") -> tuple[tuple[float, float, float], np.ndarray]:
+    t = _check_keys(table, path, {"base", "joints", "ee"})
+    base = _vector(t.get("base", [0.0, 0.0, 0.0]), f"{path}.base", 3)
+    if ("joints" in t) == ("ee" in t):
+        raise ScenarioError(path, "give the start either as joints = [...] or as ee = [...] poses, exactly one")
+    if "joints" in t:
+        phi = np.array(_vector(t["joints"], f"{path}.joints", robot.n_joints))
+    else:
+        if not isinstance(t["ee"], list) or len(t["ee"]) != len(robot.arms):
+            raise ScenarioError(f"{path}.ee", f"must list one pose per arm ({len(robot.arms)})")
+        parts = []
+        for k, (arm, pose) in enumerate(zip(robot.arms, t["ee"])):
+            ep = f"{path}.ee[{k}]"
+            keys = {"x", "y", "theta", "theta_deg", "branch"} if len(arm.links) == 3 else {"x", "y", "branch"}
+            pt = _check_keys(pose, ep, keys, {"x", "y", "branch"})
+            target = [_number(pt["x"], f"{ep}.x"), _number(pt["y"], f"{ep}.y")]
+            if len(arm.links) == 3:
+                target.append(_angle(pt, "theta", ep))
+            parts.append(arm_ik(arm, base, tuple(target), _string(pt["branch"], f"{ep}.branch", BRANCHES), ep))
+        phi = np.concatenate(parts)
+    return base, np.concatenate([base, phi])
+
+
+def _xi_function(table, names: tuple[str, ...], duration: float, path: str):
+    """xi_dot as {coordinate: constant or [c0, c1, ...] polynomial in s = t/duration}."""
+    t = _check_keys(table, path, set(names))
+    if not t:
+        return None
+    coefficients = {names.index(k): _vector(v if isinstance(v, list) else [v], f"{path}.{k}") for k, v in t.items()}
+
+    def xi_dot(time: np.ndarray) -> np.ndarray:
+        s = np.asarray(time) / duration
+        out = np.zeros((len(s), len(names)))
+        for i, cs in coefficients.items():
+            out[:, i] = np.polynomial.polynomial.polyval(s, cs)
+        return out
+
+    return xi_dot
+
+
+def _coordinate_table(value, path: str) -> dict[str, float]:
+    if not isinstance(value, Mapping):
+        raise ScenarioError(path, f"must be a table of coordinate = value, got {value!r}")
+    return {k: _number(v, f"{path}.{k}") for k, v in value.items()}
+
+
+SEGMENT_KEYS = {"level", "duration", "independent", "end", "end_velocity", "start_velocity", "via", "xi_dot",
+                "capture", "capture_orientation"}
+
+
+def _segment(table, robot: Robot, obj: ObjectSpec | None, path: str) -> SegmentSpec:
+    from .coordinates import coordinate_names  # local: coordinates are needed only here
+
+    t = _check_keys(table, path, SEGMENT_KEYS, {"level", "duration", "independent"})
+    level = _string(t["level"], f"{path}.level", LEVELS)
+    duration = _number(t["duration"], f"{path}.duration")
+    if duration <= 0:
+        raise ScenarioError(f"{path}.duration", f"must be positive, got {duration}")
+    if not isinstance(t["independent"], list) or not all(isinstance(x, str) for x in t["independent"]):
+        raise ScenarioError(f"{path}.independent", "must be a list of coordinate names")
+    independent = tuple(t["independent"])
+    names = coordinate_names(level, robot.structure)
+    for i, name in enumerate(independent):
+        if name not in names:
+            raise ScenarioError(f"{path}.independent[{i}]", f"unknown {level}-level coordinate {name!r}; expected one of {', '.join(names)}")
+    end = _coordinate_table(t.get("end", {}), f"{path}.end")
+    end_velocity = _coordinate_table(t.get("end_velocity", {}), f"{path}.end_velocity")
+    start_velocity = _coordinate_table(t["start_velocity"], f"{path}.start_velocity") if "start_velocity" in t else None
+    for flag in ("capture", "capture_orientation"):
+        if not isinstance(t.get(flag, False), bool):
+            raise ScenarioError(f"{path}.{flag}", f"must be true or false, got {t[flag]!r}")
+    if t.get("capture") or t.get("capture_orientation"):
+        if level != "task":
+            raise ScenarioError(f"{path}.capture", "capture needs a task-level segment")
+        if obj is None:
+            raise ScenarioError(f"{path}.capture", "capture needs an [object] table")
+        for k in range(len(robot.arms)):
+            coordinates = []
+            if t.get("capture"):
+                vx, vy = obj.grapple_velocity(k)
+                coordinates += [(f"ee{k + 1}.x", obj.grapple[k][0], vx), (f"ee{k + 1}.y", obj.grapple[k][1], vy)]
+            if t.get("capture_orientation"):
+                coordinates.append((f"ee{k + 1}.theta", None, obj.spin_rate))
+            for name, position, velocity in coordinates:
+                if name not in independent:
+                    continue
+                for table_name, table_, value in (("end", end, position), ("end_velocity", end_velocity, velocity)):
+                    if value is None:
+                        continue
+                    if name in table_:
+                        raise ScenarioError(f"{path}.{table_name}.{name}", "is set by capture; give one or the other")
+                    table_[name] = value
+    via = []
+    vias = t.get("via", [])
+    if not isinstance(vias, list):
+        raise ScenarioError(f"{path}.via", "must be a list of via points")
+    for j, v in enumerate(vias):
+        vp = f"{path}.via[{j}]"
+        vt = _check_keys(v, vp, {"time", "position", "velocity"}, {"time", "position"})
+        via.append(ViaPoint(_number(vt["time"], f"{vp}.time"), _coordinate_table(vt["position"], f"{vp}.position"),
+                            _coordinate_table(vt.get("velocity", {}), f"{vp}.velocity")))
+    xi = _xi_function(t["xi_dot"], names, duration, f"{path}.xi_dot") if "xi_dot" in t else None
+    return SegmentSpec(level, duration, independent, end, end_velocity, start_velocity, tuple(via), xi)
+
+
+def _planner(table, path="planner") -> PlannerOptions:
+    t = _check_keys(table, path, {"dt", "S_min", "S_relative", "tolerance", "max_refinements"})
+    values = {k: (_number(v, f"{path}.{k}") if k != "max_refinements" else v) for k, v in t.items()}
+    return _wrapped(lambda: PlannerOptions(**values), "")
+
+
+def _control(table, path="control") -> ControlSpec:
+    t = _check_keys(table, path, {"law", "kp", "kd"})
+    law = _string(t.get("law", "pd"), f"{path}.law", ("pd", "computed_torque"))
+    kp, kd = _number(t.get("kp", 49.0), f"{path}.kp"), _number(t.get("kd", 16.0), f"{path}.kd")
+    for key, value in (("kp", kp), ("kd", kd)):
+        if value < 0:
+            raise ScenarioError(f"{path}.{key}", f"must not be negative, got {value}")
+    return ControlSpec(law, kp, kd)
+
+
+# ---------------------------------------------------------------- documents
+
+def merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``: tables recursively, everything else replaced."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+_PATH_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_\-]*)|\[(\d+)\]")
+
+
+def apply_override(document: dict, assignment: str) -> dict:
+    """``document`` with one ``dotted.path[0].key=value`` assignment applied (value in TOML syntax)."""
+    if "=" not in assignment:
+        raise ScenarioError(assignment, "an override reads path=value, e.g. object.spin_rate=0.03")
+    path, text = (s.strip() for s in assignment.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text  # a bare word is a string
+    parts = []
+    for piece in path.split("."):
+        tokens = _PATH_PART.findall(piece)
+        if not tokens or "".join(n or f"[{i}]" for n, i in tokens) != piece:
+            raise ScenarioError(path, f"cannot read the path part {piece!r}")
+        parts += [n if n else int(i) for n, i in tokens]
+    out = copy.deepcopy(document)
+    node = out
+    for here, nxt in zip(parts, parts[1:]):
+        try:
+            node = node[here] if isinstance(here, int) else node.setdefault(here, [] if isinstance(nxt, int) else {})
+        except (IndexError, TypeError, AttributeError):
+            raise ScenarioError(path, f"{here!r} does not exist") from None
+    try:
+        node[parts[-1]] = value
+    except (IndexError, TypeError):
+        raise ScenarioError(path, f"{parts[-1]!r} does not exist") from None
+    return out
+
+
+def read_document(source: str | Path) -> tuple[dict, str]:
+    """The TOML document of a file or a builtin scenario name, and a label for it."""
+    text_source = str(source)
+    if text_source in BUILTIN:
+        text = resources.files("rlplan.data").joinpath(f"{text_source}.toml").read_text()
+        label = text_source
+    else:
+        path = Path(text_source)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError("", f"cannot read scenario {path}: {exc.strerror or exc}") from None
+        except UnicodeDecodeError:
+            raise ScenarioError("", f"{path} is not a UTF-8 text file") from None
+        label = path.stem
+    try:
+        return tomllib.loads(text), label
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"{text_source} is not valid TOML: {exc}") from None
+
+
+def split_reference(reference: str) -> tuple[str, str | None]:
+    """'paper:III-C' -> ('paper', 'III-C'); a plain path has no case."""
+    if ":" in reference and not Path(reference).exists():
+        source, case = reference.rsplit(":", 1)
+        return source, case or None
+    return reference, None
+
+
+def case_names(document: dict) -> tuple[str, ...]:
+    return tuple(document.get("cases", {}) or {})
+
+
+def resolve_document(document: dict, case: str | None) -> dict:
+    """The top-level tables with the case merged over them (no validation of values)."""
+    _check_keys(document, "", TOP_KEYS)
+    cases = document.get("cases", {})
+    if not isinstance(cases, Mapping):
+        raise ScenarioError("cases", "must be a table of named cases")
+    top = {k: v for k, v in document.items() if k != "cases"}
+    if case is None:
+        if cases and "segments" not in top:
+            raise ScenarioError("cases", f"this file has several cases; choose one of {', '.join(cases)}")
+        return top
+    if case not in cases:
+        raise ScenarioError("cases", f"no case {case!r}; the file has {', '.join(cases) or 'none'}")
+    over = _check_keys(cases[case], f"cases.{case}", TOP_KEYS - {"cases", "case", "name"})
+    resolved = merge(top, over)
+    resolved["case"] = case
+    return resolved
+
+
+def scenario_hash(resolved: dict) -> str:
+    return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def build_scenario(resolved: dict) -> Scenario:
+    """Validate a resolved document into a Scenario."""
+    t = _check_keys(resolved, "", TOP_KEYS - {"cases"}, {"robot", "start", "segments"})
+    robot = _robot(t["robot"])
+    obj = _object(t["object"], len(robot.arms)) if "object" in t else None
+    base_pose, q0 = _start(t["start"], robot)
+    if not isinstance(t["segments"], list) or not t["segments"]:
+        raise ScenarioError("segments", "must be a non-empty list of segments")
+    segments = tuple(_segment(s, robot, obj, f"segments[{i}]") for i, s in enumerate(t["segments"]))
+    return Scenario(
+        name=_string(t.get("name", "scenario"), "name"),
+        case=_string(t.get("case", ""), "case"),
+        description=_string(t.get("description", ""), "description"),
+        robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
+        planner=_planner(t.get("planner", {})), control=_control(t.get("control", {})),
+        resolved=resolved, hash=scenario_hash(resolved),
+    )
+
+
+def load_scenario(reference: str | Path, case: str | None = None, overrides: tuple[str, ...] = ()) -> Scenario:
+    """Load and validate a scenario: a path or builtin name, optionally 'NAME:CASE'."""
+    source, ref_case = split_reference(str(reference))
+    document, label = read_document(source)
+    resolved = resolve_document(document, case or ref_case)
+    resolved.setdefault("name", label)
+    for assignment in overrides:
+        resolved = apply_override(resolved, assignment)
+    return build_scenario(resolved)

@@ -1,0 +1,274 @@
+"""Free-floating forward dynamics (eq 1, no gravity, no force or moment on the base) under
+tracking control: the PD law of eq 13, or computed torque (inverse-dynamics feed-forward plus
+PD, the paper's future work 3).
+
+The state ``[q; v]`` is integrated with Dormand-Prince 5(4) in generated chunks, on the plan's
+time grid subdivided into ``substeps``; the subdivision doubles until every step's embedded
+error estimate meets the tolerance. Between plan points the reference is the quintic Hermite
+interpolant of the plan's (q, qdot, qddot), so it is smooth inside every step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import planar as kin
+from .backend import Backend
+from .errors import PlanError, ScenarioError
+from .functions import CHUNK_STEPS
+from .integration import DOPRI5
+from .plan import Plan
+
+LAWS = ("pd", "computed_torque", "none")
+
+# quintic Hermite basis: rows are [p0, h v0, h^2 a0, p1, h v1, h^2 a1], columns powers s^0..s^5
+_HERMITE = np.array(
+    [
+        [1, 0, 0, -10, 15, -6],
+        [0, 1, 0, -6, 8, -3],
+        [0, 0, 0.5, -1.5, 1.5, -0.5],
+        [0, 0, 0, 10, -15, 6],
+        [0, 0, 0, -4, 7, -3],
+        [0, 0, 0, 0.5, -1, 0.5],
+    ]
+)
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """law : "pd" (eq 13), "computed_torque" or "none" (zero torque); kp, kd : gains (1/s^2, 1/s
+    scaled by the joint inertia for computed torque, N m/rad and N m s/rad for PD);
+    substeps : integration steps per plan interval to start with; tolerance : largest accepted
+    step error estimate; max_refinements : how often substeps may double."""
+
+    law: str = "pd"
+    kp: float = 49.0
+    kd: float = 16.0
+    substeps: int = 1
+    tolerance: float = 1e-10
+    max_refinements: int = 5
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ScenarioError("control.law", f"must be one of {', '.join(LAWS)}, got {self.law!r}")
+        for name in ("kp", "kd"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ScenarioError(f"control.{name}", f"must be a non-negative number, got {value!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ScenarioError("simulation.substeps", f"must be a positive integer, got {self.substeps!r}")
+        if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise ScenarioError("simulation.tolerance", f"must be positive, got {self.tolerance!r}")
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Summary of a simulation (SI units).
+
+    max_omega_base : rad/s; attitude_drift : rad, final minus initial base attitude;
+    momentum_change : (linear N s, angular N m s) largest change from the start;
+    energy_change : J, largest change of kinetic energy (meaningful for torque-free runs);
+    ee_position_error : m per arm at the end, against the plan; ee_velocity_error : m/s per arm;
+    tracking_error : rad, largest |phi - phi_d|; peak_torque : N m per joint
+    """
+
+    max_omega_base: float
+    attitude_drift: float
+    momentum_change: tuple[float, float]
+    energy_change: float
+    ee_position_error: tuple[float, ...]
+    ee_velocity_error: tuple[float, ...]
+    tracking_error: float
+    peak_torque: tuple[float, ...]
+    max_step_error: float
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A simulated run on the plan's grid (rows are time points).
+
+    t : (M,) s; q, v : (M, 3+n) base pose / twist and joint angles / rates; tau : (M, n) N m;
+    x_h, xdot_h : (M, N) end-effector poses and twists; h : (M, 3) linear momentum (N s) and
+    angular momentum about the inertial origin (N m s); T : (M,) kinetic energy (J);
+    phi_d : (M, n) the tracked joint reference; substeps : integration steps per plan interval.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    x_h: np.ndarray
+    xdot_h: np.ndarray
+    h: np.ndarray
+    T: np.ndarray
+    phi_d: np.ndarray
+    error: np.ndarray
+    substeps: int
+    law: str
+    backend: str
+    metrics: Metrics
+
+
+def hermite(t_nodes, values, rates, accels, interval, s):
+    """Quintic Hermite interpolation inside plan intervals: (x, xdot, xddot) per column.
+
+    ``interval[j]`` is the index of the interval [t_i, t_i+1] of sample j and ``s[j]`` in [0, 1]
+    its position there, so a segment boundary (a repeated time) never mixes two segments.
+    """
+    i = np.asarray(interval)
+    h = (t_nodes[i + 1] - t_nodes[i])[:, None]
+    data = np.stack([values[i], h * rates[i], h**2 * accels[i], values[i + 1], h * rates[i + 1], h**2 * accels[i + 1]], axis=1)
+    coeff = np.einsum("kj,tkn->tjn", _HERMITE, data)  # power coefficients (samples, 6, n)
+    powers = np.arange(6)
+    s = np.asarray(s, dtype=float)[:, None]
+    basis = s ** powers
+    d_basis = np.where(powers > 0, powers * s ** np.maximum(powers - 1, 0), 0.0)
+    dd_basis = np.where(powers > 1, powers * (powers - 1) * s ** np.maximum(powers - 2, 0), 0.0)
+    x = np.einsum("tj,tjn->tn", basis, coeff)
+    return x, np.einsum("tj,tjn->tn", d_basis, coeff) / h, np.einsum("tj,tjn->tn", dd_basis, coeff) / h**2
+
+
+def _integrate(backend, y0, interval, s0, ds, lengths, reference, C):
+    """DOPRI5 over one smooth stretch of steps; states, rates, torques and errors after each step.
+
+    Step j lies in plan interval ``interval[j]`` from fraction ``s0[j]`` to ``s0[j] + ds[j]``.
+    """
+    stage = DOPRI5.sample_times()
+    W = reference(np.repeat(interval, len(stage)), (s0[:, None] + ds[:, None] * stage[None, :]).ravel())
+    W = W.reshape(len(interval), -1).T
+    rate, chunk = backend["sim_rate"], backend["sim_chunk"]
+    k1, tau0 = rate(y0, reference(interval[:1], s0[:1])[0], C)
+    y, k = np.asarray(y0, float), np.asarray(k1).ravel()
+    Ys, Ks, Taus, Es = [y[:, None]], [k[:, None]], [np.asarray(tau0)], [np.zeros(1)]
+    for a in range(0, len(interval), CHUNK_STEPS):
+        block, hs = W[:, a : a + CHUNK_STEPS], lengths[a : a + CHUNK_STEPS]
+        used = block.shape[1]
+        if used < CHUNK_STEPS:  # pad with zero-length steps; their outputs are discarded
+            block = np.hstack([block, np.repeat(block[:, -1:], CHUNK_STEPS - used, axis=1)])
+            hs = np.concatenate([hs, np.zeros(CHUNK_STEPS - used)])
+        Y, K, Tau, E = (np.asarray(o)[:, :used] for o in chunk(y, k, block, C, hs[None, :]))
+        Ys.append(Y), Ks.append(K), Taus.append(Tau), Es.append(E.ravel())
+        y, k = Y[:, -1], K[:, -1]
+        if not np.all(np.isfinite(Y)):
+            break
+    return np.hstack(Ys).T, np.hstack(Taus).T, np.concatenate(Es)
+
+
+def _stretches(t_nodes: np.ndarray) -> list[np.ndarray]:
+    """Runs of consecutive positive-length intervals; a repeated time (segment boundary) splits."""
+    positive = np.diff(t_nodes) > 0
+    runs, current = [], []
+    for i, ok in enumerate(positive):
+        if ok:
+            current.append(i)
+        elif current:
+            runs.append(np.array(current))
+            current = []
+    if current:
+        runs.append(np.array(current))
+    return runs
+
+
+def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C):
+    """Integrate over the plan grid, doubling the substeps until the error estimate is met.
+
+    Returns the states and torques at every plan row (a repeated time repeats the state),
+    each row's largest step error, and the substeps used.
+    """
+    for refinement in range(options.max_refinements + 1):
+        m = options.substeps * 2**refinement
+        Y = np.empty((len(t_nodes), len(y0)))
+        Tau = np.empty((len(t_nodes), backend["sim_rate"].size1_out(1)))
+        err = np.zeros(len(t_nodes))
+        y, row, finite = np.asarray(y0, float), 0, True
+        Y[0] = y
+        for stretch in _stretches(t_nodes):
+            # a repeated time (zero-length interval) keeps the state, restarts the FSAL stage
+            Y[row + 1 : stretch[0] + 1] = y
+            interval = np.repeat(stretch, m)
+            s0 = np.tile(np.arange(m) / m, len(stretch))
+            lengths = np.repeat(np.diff(t_nodes)[stretch] / m, m)
+            Ys, Taus, Es = _integrate(backend, y, interval, s0, np.full(len(interval), 1.0 / m), lengths, reference, C)
+            if len(Es) != len(interval) + 1 or not np.all(np.isfinite(Ys)):
+                finite = False
+                break
+            Y[stretch + 1] = Ys[m::m]
+            Tau[stretch[0]] = Taus[0]  # at a boundary row: the new segment's first command
+            Tau[stretch + 1] = Taus[m::m]
+            err[stretch + 1] = Es[1:].reshape(len(stretch), m).max(axis=1)
+            y, row = Ys[-1], stretch[-1] + 1
+        if not finite:
+            raise PlanError("the simulation diverged (non-finite state); check the gains and the plan")
+        if err.max() <= options.tolerance:
+            break
+    return Y, Tau, err, m
+
+
+def _observe(backend, p, t, Y, Tau, phi_d, law, substeps, step_error, plan: Plan | None) -> Simulation:
+    n_q = Y.shape[1] // 2
+    q, v = Y[:, :n_q], Y[:, n_q:]
+    out = backend["observe"].map(len(t))(q=q.T, v=v.T, p=p)
+    x_h, xdot_h = np.asarray(out["x_h"]).T, np.asarray(out["xdot_h"]).T
+    h, T = np.asarray(out["h"]).T, np.asarray(out["T"]).ravel()
+    arms = x_h.shape[1] // kin.TASK_DIM
+    if plan is not None:
+        pos_err = tuple(float(np.linalg.norm(x_h[-1, 3 * k : 3 * k + 2] - plan.x_h[-1, 3 * k : 3 * k + 2])) for k in range(arms))
+        vel_err = tuple(float(np.linalg.norm(xdot_h[-1, 3 * k : 3 * k + 2] - plan.xdot_h[-1, 3 * k : 3 * k + 2])) for k in range(arms))
+    else:
+        pos_err = vel_err = ()
+    metrics = Metrics(
+        max_omega_base=float(np.abs(v[:, 2]).max()),
+        attitude_drift=float(q[-1, 2] - q[0, 2]),
+        momentum_change=(float(np.linalg.norm(h[:, :2] - h[0, :2], axis=1).max()), float(np.abs(h[:, 2] - h[0, 2]).max())),
+        energy_change=float(np.abs(T - T[0]).max()),
+        ee_position_error=pos_err,
+        ee_velocity_error=vel_err,
+        tracking_error=float(np.abs(q[:, kin.BASE_DOF :] - phi_d).max()) if phi_d is not None else 0.0,
+        peak_torque=tuple(float(x) for x in np.abs(Tau).max(axis=0)),
+        max_step_error=float(step_error.max()),
+    )
+    return Simulation(t, q, v, Tau, x_h, xdot_h, h, T, phi_d, step_error, substeps, law, backend.kind, metrics)
+
+
+def _constants(options: SimulationOptions, n: int, p: np.ndarray) -> np.ndarray:
+    kp, kd = (0.0, 0.0) if options.law == "none" else (options.kp, options.kd)
+    feedforward = 1.0 if options.law == "computed_torque" else 0.0
+    return np.concatenate([np.full(n, kp), np.full(n, kd), [feedforward], p])
+
+
+def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: SimulationOptions = SimulationOptions()) -> Simulation:
+    """Track ``plan`` with the chosen law, starting on the plan's first state."""
+    nb = kin.BASE_DOF
+    n = plan.q.shape[1] - nb
+    t_nodes = plan.t
+    if len(t_nodes) < 2:
+        raise PlanError("the plan has fewer than two points: nothing to simulate")
+    phi, phi_dot, phi_ddot = plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:]
+
+    def reference(interval, s):
+        return np.hstack(hermite(t_nodes, phi, phi_dot, phi_ddot, interval, s))
+
+    y0 = np.concatenate([plan.q[0], plan.qdot[0]])
+    Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p))
+    return _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
+
+
+def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: float = 0.01,
+                  options: SimulationOptions = SimulationOptions(law="none")) -> Simulation:
+    """Torque-free motion from (q0, v0) for ``duration`` s, sampled every ``dt`` s."""
+    n = len(q0) - kin.BASE_DOF
+    steps = max(1, round(duration / dt))
+    t_nodes = np.linspace(0.0, duration, steps + 1)
+
+    def reference(interval, s):
+        return np.zeros((len(interval), 3 * n))
+
+    y0 = np.concatenate([np.asarray(q0, float), np.asarray(v0, float)])
+    Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p))
+    return _observe(backend, p, t_nodes, Y, Tau, None, options.law, substeps, step_error, None)

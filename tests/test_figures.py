@@ -1,0 +1,206 @@
+"""The paper's figures: each plot function's figure, its data, the full set of PNGs, the animation."""
+
+from __future__ import annotations
+
+import re
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib import animation  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from rlplan import figures  # noqa: E402
+from rlplan.figures import (  # noqa: E402
+    PAPER_CASES,
+    PAPER_FIGURES,
+    paper_figures,
+    plot_base_rate,
+    plot_ee_velocity,
+    plot_momentum,
+    plot_paths,
+    plot_singularity,
+    plot_torques,
+    run_case,
+)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+UNIT = re.compile(r"\([^()]+\)\s*$")  # a label ending in "(unit)"
+
+
+@pytest.fixture(scope="session")
+def runs():
+    """Case runs shared by every test of this file (each case planned and simulated once)."""
+    return {}
+
+
+@pytest.fixture(scope="session")
+def case_run(runs, paper_backend):
+    def get(case: str):
+        if case not in runs:
+            runs[case] = run_case(case, paper_backend)
+        return runs[case]
+
+    return get
+
+
+def _line(fig: Figure, gid: str):
+    lines = [line for ax in fig.axes for line in ax.get_lines() if line.get_gid() == gid]
+    assert lines, f"no line with gid {gid!r}"
+    return lines[0]
+
+
+def _assert_units(fig: Figure) -> None:
+    assert isinstance(fig, Figure)
+    assert fig.axes
+    for ax in fig.axes:
+        assert UNIT.search(ax.get_ylabel()), f"y label without a unit: {ax.get_ylabel()!r}"
+    assert any(UNIT.search(ax.get_xlabel()) for ax in fig.axes), "no x label with a unit"
+
+
+@pytest.mark.parametrize("draw", [
+    lambda r, b: plot_paths(r.plan, r.scenario, b),
+    lambda r, b: plot_paths(r.plan, r.scenario, b, snapshots=3, arms=(0,)),
+    lambda r, b: plot_base_rate(r.sim),
+    lambda r, b: plot_base_rate(r.plan),
+    lambda r, b: plot_ee_velocity(r.sim),
+    lambda r, b: plot_ee_velocity(r.plan),
+    lambda r, b: plot_momentum(r.sim),
+    lambda r, b: plot_singularity(r.plan),
+    lambda r, b: plot_singularity(r.plan, which="J_g"),
+    lambda r, b: plot_singularity(r.plan, which="J_g1"),
+    lambda r, b: plot_singularity(r.plan, which="J_g2"),
+    lambda r, b: plot_torques(r.sim),
+    lambda r, b: plot_torques(r.sim, arm=1),
+], ids=["paths", "paths-arm1", "base-rate", "base-rate-plan", "ee-velocity", "ee-velocity-plan", "momentum",
+        "S", "S-J_g", "S-J_g1", "S-J_g2", "torques-arm1", "torques-arm2"])
+def test_each_plot_returns_a_figure_with_units(draw, case_run, paper_backend):
+    fig = draw(case_run("IV-C"), paper_backend)
+    _assert_units(fig)
+    fig.canvas.draw()  # renders without error
+
+
+def test_plots_draw_into_a_given_axes(case_run, paper_backend):
+    run = case_run("III-B")
+    for draw in (lambda ax: plot_paths(run.plan, run.scenario, paper_backend, ax=ax),
+                 lambda ax: plot_base_rate(run.sim, ax=ax),
+                 lambda ax: plot_ee_velocity(run.sim, ax=ax),
+                 lambda ax: plot_momentum(run.sim, ax=ax),
+                 lambda ax: plot_singularity(run.plan, ax=ax),
+                 lambda ax: plot_torques(run.sim, ax=ax)):
+        fig = Figure()
+        ax = fig.add_subplot()
+        assert draw(ax) is fig
+        _assert_units(fig)
+    assert len(fig.axes) == 1  # plot_torques added nothing but lines
+    fig = Figure()
+    plot_momentum(run.sim, ax=fig.add_subplot())
+    assert len(fig.axes) == 2  # the angular momentum on a twin axis
+
+
+@pytest.mark.parametrize("case", ["III-B", "III-C", "IV-C"])
+def test_paths_end_at_the_final_end_effector_poses(case, case_run, paper_backend):
+    run = case_run(case)
+    fig = plot_paths(run.plan, run.scenario, paper_backend)
+    for k in range(2):
+        x, y = _line(fig, f"ee{k + 1}-path").get_data()
+        np.testing.assert_allclose([x[-1], y[-1]], run.plan.x_h[-1, 3 * k : 3 * k + 2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose([x[0], y[0]], run.plan.x_h[0, 3 * k : 3 * k + 2], rtol=0, atol=1e-12)
+    if case == "III-B":  # the object at rest: both end-effectors end on their grapple points
+        for k, grapple in enumerate(run.scenario.object.grapple):
+            np.testing.assert_allclose(run.plan.x_h[-1, 3 * k : 3 * k + 2], grapple, atol=1e-6)
+    assert fig.axes[0].get_aspect() == 1.0
+
+
+def test_paths_draw_only_the_chosen_arms(case_run, paper_backend):
+    run = case_run("IV-A")
+    fig = plot_paths(run.plan, run.scenario, paper_backend, snapshots=4, arms=(0,))
+    gids = [line.get_gid() for line in fig.axes[0].get_lines()]
+    assert gids.count("arm1-snapshot") == 4 and "arm2-snapshot" not in gids
+    assert "ee1-path" in gids and "ee2-path" not in gids
+    # arm 1's drawn tip is the end-effector position of that instant
+    tip = _line(fig, "arm1-snapshot").get_data()
+    np.testing.assert_allclose([tip[0][-1], tip[1][-1]], run.plan.x_h[0, :2], atol=1e-9)
+    with pytest.raises(ValueError, match="arm index"):
+        plot_paths(run.plan, run.scenario, paper_backend, arms=(2,))
+
+
+def test_singularity_marks_the_III_C_stop(case_run):
+    plan = case_run("III-C").plan
+    assert plan.status == "singular" and plan.stop is not None
+    fig = plot_singularity(plan)
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    x, _ = _line(fig, "stop").get_data()
+    np.testing.assert_allclose(x, plan.stop.time)
+    assert 60.0 < plan.stop.time < 64.0  # the paper: singular at t = 62.1 s
+    np.testing.assert_allclose(_line(fig, "stop-value").get_data()[1], plan.stop.S)
+    assert "62.10" in ax.get_legend().get_texts()[0].get_text()
+    # a plan that did not stop has no stop mark
+    done = plot_singularity(case_run("III-B").plan)
+    assert not [line for line in done.axes[0].get_lines() if line.get_gid() == "stop"]
+
+
+def test_singularity_series_and_bad_choices(case_run):
+    plan = case_run("IV-B").plan
+    for which, expected in (("S", plan.S), ("J_g", plan.S_J_g), ("J_g1", plan.S_J_g_arms[:, 0]),
+                            ("J_g2", plan.S_J_g_arms[:, 1])):
+        np.testing.assert_array_equal(_line(plot_singularity(plan, which=which), f"S-{which}").get_ydata(), expected)
+    for bad in ("J_g3", "J_g0", "s", "Jg1"):
+        with pytest.raises(ValueError):
+            plot_singularity(plan, which=bad)
+
+
+def test_torques_and_rates_plot_the_simulation(case_run):
+    sim = case_run("III-C").sim
+    fig = plot_torques(sim, arm=0)
+    for j in range(3):
+        np.testing.assert_array_equal(_line(fig, f"tau{j + 1}").get_ydata(), sim.tau[:, j])
+    fig = plot_torques(sim, arm=1)
+    np.testing.assert_array_equal(_line(fig, "tau4").get_ydata(), sim.tau[:, 3])
+    with pytest.raises(ValueError, match="arm index"):
+        plot_torques(sim, arm=2)
+    np.testing.assert_array_equal(_line(plot_base_rate(sim), "base-rate").get_ydata(), sim.v[:, 2])
+    fig = plot_ee_velocity(sim)
+    np.testing.assert_array_equal(_line(fig, "ee2-vy").get_ydata(), sim.xdot_h[:, 4])
+    fig = plot_momentum(sim)
+    np.testing.assert_array_equal(_line(fig, "dLz").get_ydata(), sim.h[:, 2] - sim.h[0, 2])
+
+
+def test_paper_figure_table_covers_figures_2_to_22():
+    assert [f.number for f in PAPER_FIGURES] == list(range(2, 23))
+    assert {f.case for f in PAPER_FIGURES} == set(PAPER_CASES)
+    assert all(f.title and callable(f.function) for f in PAPER_FIGURES)
+    by_number = {f.number: f for f in PAPER_FIGURES}
+    assert by_number[11].kwargs["arms"] == (0,) and by_number[15].kwargs["arms"] == (0,)
+    assert by_number[17].kwargs == {"which": "J_g1"}
+    assert by_number[6].case == "III-C" and by_number[7].function is plot_torques
+
+
+def test_paper_figures_writes_every_png(tmp_path, runs, paper_backend):
+    messages = []
+    out = tmp_path / "figs"
+    paths = paper_figures(out, backend=paper_backend, runs=runs, progress=messages.append)
+    assert [p.name for p in paths] == [f"fig{n:02d}.png" for n in range(2, 23)]
+    assert sorted(p.name for p in out.iterdir()) == [p.name for p in paths]  # no temporary files left
+    for path in paths:
+        data = path.read_bytes()
+        assert data[:8] == PNG_SIGNATURE, path
+        assert len(data) > 5000, path
+    assert set(runs) == set(PAPER_CASES)
+    assert sum(m.startswith("wrote") for m in messages) == 21
+
+
+def test_animate_plan_writes_a_movie(tmp_path, case_run, paper_backend):
+    run = case_run("III-B")
+    written = figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.mp4", fps=5, frames=4)
+    assert written.exists() and written.stat().st_size > 1000
+    head = written.read_bytes()[:12]
+    if animation.writers.is_available("ffmpeg"):
+        assert written.suffix == ".mp4" and head[4:8] == b"ftyp"
+    else:
+        assert written.suffix == ".gif" and head[:4] == b"GIF8"
+    assert [p.name for p in tmp_path.iterdir()] == [written.name]
