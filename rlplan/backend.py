@@ -115,14 +115,19 @@ def _read_manifest(folder: Path) -> dict | None:
         return None
 
 
+def _library_intact(folder: Path, manifest: dict) -> bool:
+    library = folder / manifest.get("library", "")
+    return library.is_file() and _sha256(library) == manifest.get("library_sha256")
+
+
 def _load_folder(folder: Path, key: str, names: dict[str, str]) -> dict[str, ca.Function] | None:
     """The functions from a cache folder, or None when it is stale, corrupted or incomplete."""
     manifest = _read_manifest(folder)
     if not manifest or manifest.get("key") != key or manifest.get("casadi") != ca.__version__:
         return None
-    library = folder / manifest.get("library", "")
-    if not library.is_file() or _sha256(library) != manifest.get("library_sha256"):
+    if not _library_intact(folder, manifest):
         return None
+    library = folder / manifest["library"]
     try:
         return {role: ca.external(symbol, str(library)) for role, symbol in names.items()}
     except RuntimeError:
@@ -169,14 +174,15 @@ def _compile(source: Path, library: Path, cc: str) -> None:
         raise BuildError(f"compiling {source.name} with {cc!r} failed:\n{out.stderr[-2000:]}")
 
 
-def build_library(structure: tuple[int, ...], cache_dir: Path, cc: str) -> tuple[Path, dict[str, ca.Function], str]:
-    """Generate, compile and install the library of ``structure``; reuse it when the key matches."""
+def build_library(structure: tuple[int, ...], cache_dir: Path, cc: str, force: bool = False) -> tuple[Path, dict[str, ca.Function], str]:
+    """Generate, compile and install the library of ``structure``; reuse it when the key matches
+    (unless ``force``)."""
     functions = build_functions(structure)
     key = cache_key(functions, cc)
     tag = structure_tag(structure)
     folder = cache_dir / f"{tag}-{key[:16]}"
     names = {role: f.name() for role, f in functions.items()}
-    loaded = _load_folder(folder, key, names)
+    loaded = None if force else _load_folder(folder, key, names)
     if loaded is not None:
         return folder, loaded, key
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -214,7 +220,8 @@ def _install(work: Path, folder: Path) -> None:
             os.rename(work, folder)
             return
         except OSError:
-            if _read_manifest(folder) == _read_manifest(work):
+            existing = _read_manifest(folder)
+            if existing is not None and existing == _read_manifest(work) and _library_intact(folder, existing):
                 return  # another process installed the same build first
             stale = folder.with_name(f".stale-{folder.name}-{os.getpid()}")
             try:
@@ -258,3 +265,33 @@ def _load_compiled(structure: tuple[int, ...], prefer: str, cache_dir: Path) -> 
         _warn_once(f"rlplan: using in-process CasADi instead of compiled C ({exc})".splitlines()[0])
         return Backend(structure, CASADI, build_functions(structure))
     return Backend(structure, COMPILED, functions, folder, key)
+
+
+@dataclass(frozen=True)
+class Generated:
+    """What ``generate`` did: the cache folder, the seconds it took, whether it reused a build."""
+
+    folder: Path
+    seconds: float
+    reused: bool
+
+
+def generate(structure: tuple[int, ...], cache_dir: Path | None = None, force: bool = False) -> Generated:
+    """Generate and compile the C functions of ``structure`` (the ``codegen`` step).
+
+    Reuses a current build unless ``force``; raises BuildError when no compiler works.
+    """
+    import time
+
+    cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
+    cc = find_compiler()
+    if cc is None:
+        raise BuildError("no C compiler found (tried $CC, cc, gcc): code generation needs one")
+    started = time.perf_counter()
+    functions = build_functions(tuple(structure))
+    key = cache_key(functions, cc)
+    reused = not force and _load_folder(cache_dir / f"{structure_tag(tuple(structure))}-{key[:16]}", key,
+                                        {r: f.name() for r, f in functions.items()}) is not None
+    folder, _, _ = build_library(tuple(structure), cache_dir, cc, force=force)
+    _load_compiled.cache_clear()
+    return Generated(folder, time.perf_counter() - started, reused)

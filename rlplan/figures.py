@@ -8,6 +8,7 @@ axis labels. ``PAPER_FIGURES`` lists the paper's figures 2-22 and ``paper_figure
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import secrets
@@ -22,9 +23,11 @@ from matplotlib.patches import Circle, Polygon
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .pipeline import CaseRun, run_case
 from .plan import Plan
-from .scenario import Scenario, load_scenario
-from .simulator import Simulation, SimulationOptions, simulate_plan
+from .results import atomic_write_bytes
+from .scenario import Scenario
+from .simulator import Simulation
 
 log = logging.getLogger(__name__)
 
@@ -249,15 +252,6 @@ def plot_torques(sim: Simulation, ax=None, arm: int = 0, structure: Sequence[int
 # ---------------------------------------------------------------- the paper's figures
 
 @dataclass(frozen=True)
-class CaseRun:
-    """One paper case planned and simulated: its scenario, plan and tracking simulation."""
-
-    scenario: Scenario
-    plan: Plan
-    sim: Simulation
-
-
-@dataclass(frozen=True)
 class PaperFigure:
     """One figure of the paper: number, case, plot function, its keyword arguments, title."""
 
@@ -309,37 +303,16 @@ PAPER_FIGURES: tuple[PaperFigure, ...] = (
 )
 
 
-def run_case(case: str, backend: Backend | None = None, backend_prefer: str = "auto") -> CaseRun:
-    """Plan and simulate one paper case (a singular plan is simulated up to where it stopped)."""
-    from .planner import plan_segments  # local: planner imports are heavy only when planning
-
-    scenario = load_scenario(f"paper:{case}")
-    if backend is None:
-        backend = load_backend(scenario.robot.structure, prefer=backend_prefer)
-    p = scenario.robot.parameters()
-    plan = plan_segments(backend, p, scenario.q0, scenario.segments, scenario.planner, scenario_hash=scenario.hash)
-    if plan.stop is not None:
-        log.info("paper %s: %s; simulating the truncated plan", case, plan.stop.describe())
-    control = scenario.control
-    sim = simulate_plan(backend, p, plan, SimulationOptions(law=control.law, kp=control.kp, kd=control.kd))
-    return CaseRun(scenario, plan, sim)
-
-
 def _temporary_name(path: Path) -> Path:
     """A fresh hidden name next to ``path`` with the same suffix (writers pick the format by it)."""
     return path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp{path.suffix}")
 
 
 def _save_atomic(fig: Figure, path: Path, dpi: int) -> None:
-    """Write ``fig`` to ``path`` through a temporary file in the same folder and a rename."""
-    temp = _temporary_name(path)
-    try:
-        with open(temp, "xb") as handle:  # plain open: the file gets the usual umask permissions
-            fig.savefig(handle, format=path.suffix.lstrip(".") or "png", dpi=dpi)
-        os.replace(temp, path)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
+    """Write ``fig`` to ``path`` atomically (rendered in memory, then a temporary file and a rename)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lstrip(".") or "png", dpi=dpi)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def paper_figures(out_dir: str | Path, backend_prefer: str = "auto", progress: Callable[[str], None] | None = None,

@@ -162,7 +162,11 @@ class _Run:
     reason: str | None
 
 
-def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, duration, steps, options) -> _Run:
+Progress = Callable[[float], None]
+
+
+def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, duration, steps, options,
+               progress: Progress | None = None) -> _Run:
     size = len(mask)
     h = duration / steps
     t = h * np.arange(steps + 1)
@@ -184,6 +188,8 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, dura
         Y, K, S, E = (np.asarray(o)[:, :used] for o in out)
         qs.append(Y), qdots.append(K), Ss.append(S.ravel()), errs.append(E.ravel())
         y, k = Y[:, -1], K[:, -1]
+        if progress is not None:
+            progress(min(1.0, (start + used) / steps))
         if not (np.all(np.isfinite(Y)) and np.all(S > threshold) and np.all(E <= options.tolerance)):
             break
     q, qdot = np.hstack(qs).T, np.hstack(qdots).T
@@ -210,8 +216,12 @@ def plan_segments(
     options: PlannerOptions = PlannerOptions(),
     qdot0: np.ndarray | None = None,
     scenario_hash: str = "",
+    progress: Progress | None = None,
 ) -> Plan:
-    """Plan ``segments`` one after the other from configuration ``q0`` (at rest unless ``qdot0``)."""
+    """Plan ``segments`` one after the other from configuration ``q0`` (at rest unless ``qdot0``).
+
+    ``progress``, if given, is called with the fraction of the total duration planned so far.
+    """
     structure = backend.structure
     n_q = kin.BASE_DOF + sum(structure)
     q0 = np.asarray(q0, dtype=float)
@@ -235,7 +245,12 @@ def plan_segments(
         base_steps = max(1, round(spec.duration / options.dt))
         for refinement in range(options.max_refinements + 1):
             factor = 2**refinement
-            run = _integrate(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration, base_steps * factor, options)
+            report = None
+            if progress is not None:
+                total = sum(seg.duration for seg in segments)
+                report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
+            run = _integrate(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration, base_steps * factor,
+                             options, report)
             if run.reason != INACCURATE or refinement == options.max_refinements:
                 break
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1

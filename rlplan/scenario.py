@@ -434,3 +434,14 @@ def load_scenario(reference: str | Path, case: str | None = None, overrides: tup
     for assignment in overrides:
         resolved = apply_override(resolved, assignment)
     return build_scenario(resolved)
+
+
+def load_robot(reference: str | Path) -> Robot:
+    """Only the robot of a scenario file or builtin name (the first case's, if cases override it)."""
+    source, case = split_reference(str(reference))
+    document, _ = read_document(source)
+    names = case_names(document)
+    resolved = resolve_document(document, case or (names[0] if names and "segments" not in document else None))
+    if "robot" not in resolved:
+        raise ScenarioError("robot", "is required")
+    return _robot(resolved["robot"])

@@ -134,7 +134,7 @@ def hermite(t_nodes, values, rates, accels, interval, s):
     return x, np.einsum("tj,tjn->tn", d_basis, coeff) / h, np.einsum("tj,tjn->tn", dd_basis, coeff) / h**2
 
 
-def _integrate(backend, y0, interval, s0, ds, lengths, reference, C):
+def _integrate(backend, y0, interval, s0, ds, lengths, reference, C, progress=None):
     """DOPRI5 over one smooth stretch of steps; states, rates, torques and errors after each step.
 
     Step j lies in plan interval ``interval[j]`` from fraction ``s0[j]`` to ``s0[j] + ds[j]``.
@@ -155,6 +155,8 @@ def _integrate(backend, y0, interval, s0, ds, lengths, reference, C):
         Y, K, Tau, E = (np.asarray(o)[:, :used] for o in chunk(y, k, block, C, hs[None, :]))
         Ys.append(Y), Ks.append(K), Taus.append(Tau), Es.append(E.ravel())
         y, k = Y[:, -1], K[:, -1]
+        if progress is not None:
+            progress(interval[a + used - 1])
         if not np.all(np.isfinite(Y)):
             break
     return np.hstack(Ys).T, np.hstack(Taus).T, np.concatenate(Es)
@@ -175,39 +177,55 @@ def _stretches(t_nodes: np.ndarray) -> list[np.ndarray]:
     return runs
 
 
-def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C):
-    """Integrate over the plan grid, doubling the substeps until the error estimate is met.
+def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
+    """One integration over the plan grid with ``m[i]`` steps in interval i.
 
-    Returns the states and torques at every plan row (a repeated time repeats the state),
-    each row's largest step error, and the substeps used.
+    Returns the states and torques at every plan row (a repeated time keeps the state and
+    restarts the FSAL stage) and each row's largest step error over the interval before it.
     """
-    for refinement in range(options.max_refinements + 1):
-        m = options.substeps * 2**refinement
-        Y = np.empty((len(t_nodes), len(y0)))
-        Tau = np.empty((len(t_nodes), backend["sim_rate"].size1_out(1)))
-        err = np.zeros(len(t_nodes))
-        y, row, finite = np.asarray(y0, float), 0, True
-        Y[0] = y
-        for stretch in _stretches(t_nodes):
-            # a repeated time (zero-length interval) keeps the state, restarts the FSAL stage
-            Y[row + 1 : stretch[0] + 1] = y
-            interval = np.repeat(stretch, m)
-            s0 = np.tile(np.arange(m) / m, len(stretch))
-            lengths = np.repeat(np.diff(t_nodes)[stretch] / m, m)
-            Ys, Taus, Es = _integrate(backend, y, interval, s0, np.full(len(interval), 1.0 / m), lengths, reference, C)
-            if len(Es) != len(interval) + 1 or not np.all(np.isfinite(Ys)):
-                finite = False
-                break
-            Y[stretch + 1] = Ys[m::m]
-            Tau[stretch[0]] = Taus[0]  # at a boundary row: the new segment's first command
-            Tau[stretch + 1] = Taus[m::m]
-            err[stretch + 1] = Es[1:].reshape(len(stretch), m).max(axis=1)
-            y, row = Ys[-1], stretch[-1] + 1
-        if not finite:
+    dt = np.diff(t_nodes)
+    Y = np.empty((len(t_nodes), len(y0)))
+    Tau = np.zeros((len(t_nodes), backend["sim_rate"].size1_out(1)))
+    err = np.zeros(len(t_nodes))
+    y, row = np.asarray(y0, float), 0
+    Y[0] = y
+    for stretch in _stretches(t_nodes):
+        Y[row + 1 : stretch[0] + 1] = y
+        counts = m[stretch]
+        interval = np.repeat(stretch, counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        s0 = (np.arange(len(interval)) - first) / np.repeat(counts, counts)
+        ds = 1.0 / np.repeat(counts, counts)
+        lengths = np.repeat(dt[stretch] / counts, counts)
+        report = None if progress is None else (lambda i: progress((i + 1) / (len(t_nodes) - 1)))
+        Ys, Taus, Es = _integrate(backend, y, interval, s0, ds, lengths, reference, C, report)
+        if len(Es) != len(interval) + 1 or not np.all(np.isfinite(Ys)):
             raise PlanError("the simulation diverged (non-finite state); check the gains and the plan")
-        if err.max() <= options.tolerance:
+        ends = np.cumsum(counts)  # row of Ys after each interval's last step
+        Y[stretch + 1] = Ys[ends]
+        Tau[stretch[0]] = Taus[0]  # at a boundary row: the new segment's first command
+        Tau[stretch + 1] = Taus[ends]
+        err[stretch + 1] = np.maximum.reduceat(Es[1:], ends - counts)
+        y, row = Ys[-1], stretch[-1] + 1
+    return Y, Tau, err
+
+
+def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C, progress=None):
+    """Integrate, refining only the intervals whose step error estimate exceeds the tolerance.
+
+    A 5th-order step's error scales with h^5, so an interval with error e gets
+    ceil((e / tolerance)^(1/5)) times more steps, rounded up to a power of two.
+    """
+    dt = np.diff(t_nodes)
+    m = np.where(dt > 0, options.substeps, 0).astype(int)
+    for attempt in range(options.max_refinements + 1):
+        Y, Tau, err = _pass(backend, y0, t_nodes, m, reference, C, progress)
+        over = (err[1:] > options.tolerance) & (dt > 0)
+        if not over.any() or attempt == options.max_refinements:
             break
-    return Y, Tau, err, m
+        ratio = (err[1:][over] / options.tolerance) ** (1 / DOPRI5.order)
+        m[over] *= 2 ** np.maximum(1, np.ceil(np.log2(1.2 * ratio))).astype(int)
+    return Y, Tau, err, int(m.max())
 
 
 def _observe(backend, p, t, Y, Tau, phi_d, law, substeps, step_error, plan: Plan | None) -> Simulation:
@@ -242,8 +260,12 @@ def _constants(options: SimulationOptions, n: int, p: np.ndarray) -> np.ndarray:
     return np.concatenate([np.full(n, kp), np.full(n, kd), [feedforward], p])
 
 
-def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: SimulationOptions = SimulationOptions()) -> Simulation:
-    """Track ``plan`` with the chosen law, starting on the plan's first state."""
+def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: SimulationOptions = SimulationOptions(),
+                  progress=None) -> Simulation:
+    """Track ``plan`` with the chosen law, starting on the plan's first state.
+
+    ``progress``, if given, is called with the fraction of the current integration pass done.
+    """
     nb = kin.BASE_DOF
     n = plan.q.shape[1] - nb
     t_nodes = plan.t
@@ -255,7 +277,7 @@ def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: Simulati
         return np.hstack(hermite(t_nodes, phi, phi_dot, phi_ddot, interval, s))
 
     y0 = np.concatenate([plan.q[0], plan.qdot[0]])
-    Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p))
+    Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p), progress)
     return _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
 
 

@@ -1,0 +1,426 @@
+"""The ``rlplan`` command line: plan, simulate, optimise, draw and reproduce from scenario files.
+
+Exit codes: 0 success; 2 bad input (scenario, file, arguments); 3 the plan stopped at a
+singularity or could not meet its accuracy; 4 the optimisation did not converge; 5 building
+the generated code failed; 130 interrupted. Failures print one line naming the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import logging
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import BuildError, PlanError, ResultFileError, RlplanError, ScenarioError
+
+EXIT_OK, EXIT_INPUT, EXIT_SINGULAR, EXIT_INFEASIBLE, EXIT_BUILD, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
+log = logging.getLogger("rlplan")
+
+
+class _Failure(Exception):
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+# ---------------------------------------------------------------- progress
+
+class Progress:
+    """tqdm bars on a terminal; silent under --quiet or when stderr is not a terminal."""
+
+    def __init__(self, quiet: bool):
+        self.enabled = not quiet and sys.stderr.isatty()
+        self._bars = {}
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        bar = self._bars.get(stage)
+        if bar is None:
+            bar = self._bars[stage] = tqdm(total=1000, desc=stage, leave=False, unit="‰", file=sys.stderr)
+        bar.n = int(1000 * min(max(fraction, 0.0), 1.0))
+        bar.refresh()
+
+    def close(self) -> None:
+        for bar in self._bars.values():
+            bar.close()
+        self._bars.clear()
+
+
+# ---------------------------------------------------------------- helpers
+
+def _scenario(args):
+    from .scenario import load_scenario
+
+    return load_scenario(args.scenario, case=getattr(args, "case", None), overrides=tuple(getattr(args, "set", None) or ()))
+
+
+def _backend(structure, args):
+    from .backend import load_backend
+
+    return load_backend(structure, prefer=args.backend)
+
+
+def _structure(text: str) -> tuple[int, ...]:
+    try:
+        structure = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise ScenarioError("--structure", f"must be links per arm like 3,3, got {text!r}") from None
+    if not structure or min(structure) < 1:
+        raise ScenarioError("--structure", f"every arm needs at least one link, got {text!r}")
+    return structure
+
+
+def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> Path:
+    from .results import atomic_write_bytes
+
+    names = list(columns)
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(names)
+    for row in zip(*(columns[n] for n in names)):
+        writer.writerow([f"{x:.12g}" for x in row])
+    return atomic_write_bytes(path, text.getvalue().encode())
+
+
+def _plan_columns(plan, structure) -> dict[str, np.ndarray]:
+    cols = {"t_s": plan.t, "x_b_m": plan.q[:, 0], "y_b_m": plan.q[:, 1], "theta_b_rad": plan.q[:, 2]}
+    for i in range(plan.q.shape[1] - 3):
+        cols[f"phi{i + 1}_rad"] = plan.q[:, 3 + i]
+    for k in range(len(structure)):
+        for j, c in enumerate(("x_m", "y_m", "theta_rad")):
+            cols[f"ee{k + 1}_{c}"] = plan.x_h[:, 3 * k + j]
+    cols["omega_b_rad_s"] = plan.qdot[:, 2]
+    cols["S"] = plan.S
+    return cols
+
+
+def _sim_columns(sim) -> dict[str, np.ndarray]:
+    cols = {"t_s": sim.t, "omega_b_rad_s": sim.v[:, 2], "P_x_Ns": sim.h[:, 0], "P_y_Ns": sim.h[:, 1], "L_z_Nms": sim.h[:, 2]}
+    for i in range(sim.tau.shape[1]):
+        cols[f"tau{i + 1}_Nm"] = sim.tau[:, i]
+    for k in range(sim.x_h.shape[1] // 3):
+        cols[f"ee{k + 1}_x_m"], cols[f"ee{k + 1}_y_m"] = sim.x_h[:, 3 * k], sim.x_h[:, 3 * k + 1]
+    return cols
+
+
+def _metadata(scenario, backend) -> dict:
+    import casadi
+
+    return {
+        "scenario": scenario.resolved,
+        "scenario_label": scenario.label,
+        "scenario_hash": scenario.hash,
+        "backend": backend.kind,
+        "library": str(backend.library) if backend.library else None,
+        "versions": {"rlplan": __version__, "casadi": casadi.__version__, "numpy": np.__version__, "python": platform.python_version()},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def _out_paths(args, scenario, suffix: str) -> tuple[Path, Path]:
+    out = Path(args.out) if args.out else Path("results") / f"{scenario.label.replace(':', '_')}-{suffix}.npz"
+    return out, out.with_suffix(".csv")
+
+
+def _print(args, text: str) -> None:
+    if not args.quiet:
+        print(text)
+
+
+# ---------------------------------------------------------------- commands
+
+def cmd_check(args) -> int:
+    s = _scenario(args)
+    print(f"{s.label}: valid. {len(s.robot.arms)} arms {s.robot.structure}, {len(s.segments)} segment(s), "
+          f"{s.duration:g} s; start phi = {np.round(s.q0[3:], 4).tolist()}; hash {s.hash[:12]}")
+    return EXIT_OK
+
+
+def cmd_plan(args) -> int:
+    from .planner import plan_segments
+    from .results import save_plan
+
+    s = _scenario(args)
+    backend = _backend(s.robot.structure, args)
+    progress = Progress(args.quiet)
+    try:
+        plan = plan_segments(backend, s.robot.parameters(), s.q0, s.segments, s.planner, scenario_hash=s.hash,
+                             progress=lambda f: progress("plan", f))
+    finally:
+        progress.close()
+    out, csv_path = _out_paths(args, s, "plan")
+    save_plan(plan, out, _metadata(s, backend))
+    _write_csv(csv_path, _plan_columns(plan, s.robot.structure))
+    _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {plan.S.min():.4g}, "
+                 f"backend {plan.backend}; wrote {out} and {csv_path}")
+    if not plan.ok:
+        raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()} (the plan up to there is in {out})")
+    return EXIT_OK
+
+
+def _scenario_of_plan(path: Path):
+    from .results import plan_metadata
+    from .scenario import build_scenario
+
+    meta = plan_metadata(path)
+    if "scenario" not in meta:
+        raise ResultFileError(f"{path}: the plan does not record its scenario")
+    return build_scenario(meta["scenario"])
+
+
+def cmd_simulate(args) -> int:
+    from .pipeline import simulation_options
+    from .planner import plan_segments
+    from .results import load_plan, save_arrays
+    from .simulator import SimulationOptions, simulate_plan
+
+    source = Path(args.source)
+    if source.suffix == ".npz":
+        plan, s = load_plan(source), _scenario_of_plan(source)
+    else:
+        args.scenario = args.source
+        s = _scenario(args)
+        plan = None
+    backend = _backend(s.robot.structure, args)
+    progress = Progress(args.quiet)
+    try:
+        if plan is None:
+            plan = plan_segments(backend, s.robot.parameters(), s.q0, s.segments, s.planner, scenario_hash=s.hash,
+                                 progress=lambda f: progress("plan", f))
+        base = simulation_options(s)
+        options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
+                                    kd=base.kd if args.kd is None else args.kd)
+        sim = simulate_plan(backend, s.robot.parameters(), plan, options, progress=lambda f: progress("simulate", f))
+    finally:
+        progress.close()
+    out, csv_path = _out_paths(args, s, "sim")
+    arrays = {k: getattr(sim, k) for k in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
+    save_arrays(out, "simulation", arrays, {**_metadata(s, backend), "law": sim.law, "metrics": sim.metrics.as_dict()})
+    _write_csv(csv_path, _sim_columns(sim))
+    m = sim.metrics
+    _print(args, f"{s.label} ({sim.law}): max |omega_base| {m.max_omega_base:.3e} rad/s, momentum change "
+                 f"{max(m.momentum_change):.3e}, end-effector error {max(m.ee_position_error):.3e} m, "
+                 f"peak torque {max(m.peak_torque):.4g} N m; wrote {out}")
+    return EXIT_OK
+
+
+def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """Rows of dicts as an aligned text table; columns: (key, heading, format)."""
+    cells = [[heading for _, heading, _ in columns]]
+    for row in rows:
+        cells.append([(fmt.format(row[key]) if row.get(key) is not None and row.get(key) != "" else "-") for key, _, fmt in columns])
+    widths = [max(len(r[i]) for r in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+SUMMARY_COLUMNS = [
+    ("case", "case", "{}"), ("status", "plan", "{}"), ("duration_s", "until (s)", "{:.1f}"),
+    ("target_position_error_m", "target err (m)", "{:.1e}"), ("plan_max_omega_base", "plan |w_b|", "{:.0e}"),
+    ("sim_max_omega_base", "sim |w_b| (rad/s)", "{:.2e}"), ("sim_momentum_change", "momentum chg", "{:.0e}"),
+    ("min_S", "min S", "{:.3g}"), ("min_clearance_m", "clearance (m)", "{:.3f}"), ("sim_peak_torque_Nm", "peak tau (N m)", "{:.3g}"),
+]
+
+
+def cmd_reproduce(args) -> int:
+    """Plan, simulate and plot the paper's five cases; print the summary table."""
+    from .backend import load_backend
+    from .figures import paper_figures
+    from .pipeline import run_scenario, summary
+    from .results import atomic_write_bytes, save_plan
+    from .scenario import load_scenario
+
+    out = Path(args.out)
+    cases = ("III-B", "III-C", "IV-A", "IV-B", "IV-C")
+    first = load_scenario("paper:III-B")
+    started = time.perf_counter()
+    backend = load_backend(first.robot.structure, prefer=args.backend)
+    build_seconds = time.perf_counter() - started
+    _print(args, f"model functions: {backend.kind} ({backend.library or 'in process'}), ready in {build_seconds:.1f} s")
+    progress = Progress(args.quiet)
+    runs, rows = {}, []
+    try:
+        for case in cases:
+            s = load_scenario(f"paper:{case}")
+            run = run_scenario(s, backend, progress=lambda stage, f, c=case: progress(f"{c} {stage}", f))
+            runs[case] = run
+            rows.append(summary(run))
+            save_plan(run.plan, out / f"{case}-plan.npz", _metadata(s, backend))
+            _write_csv(out / f"{case}-plan.csv", _plan_columns(run.plan, s.robot.structure))
+        if not args.no_figures:
+            paper_figures(out / "figures", backend=backend, runs=runs, progress=lambda msg: progress("figures", 1.0))
+    finally:
+        progress.close()
+    atomic_write_bytes(out / "summary.json", json.dumps(rows, indent=2).encode())
+    _print(args, _table(rows, SUMMARY_COLUMNS))
+    paper = {"III-B": "reached; |w_b| O(1e-6)", "III-C": "singular at 62.1 s", "IV-A": "reached; arm 1 hits object",
+             "IV-B": "reached, no collision; O(1e-5)", "IV-C": "Table III; O(1e-5)"}
+    notes = []
+    for row, case in zip(rows, cases):
+        contact = "collision-free" if row["collision_free"] else f"contact: {row['contacts'][0]}"
+        notes.append(f"  {case}: {row['stop'] or 'targets reached'}; {contact}   [paper: {paper[case]}]")
+    _print(args, "\n".join(notes))
+    _print(args, f"wrote plans, CSVs, summary.json{'' if args.no_figures else ' and figures/'} to {out}/ "
+                 f"in {time.perf_counter() - started:.1f} s")
+    return EXIT_OK
+
+
+def cmd_figures(args) -> int:
+    from .figures import paper_figures
+
+    progress = Progress(args.quiet)
+    try:
+        paths = paper_figures(Path(args.out), backend_prefer=args.backend, progress=lambda msg: progress("figures", 1.0))
+    finally:
+        progress.close()
+    _print(args, f"wrote {len(paths)} figures to {args.out}/ ({paths[0].name} .. {paths[-1].name})")
+    return EXIT_OK
+
+
+def cmd_animate(args) -> int:
+    from .figures import animate_plan
+    from .results import load_plan
+
+    source = Path(args.plan)
+    plan, s = load_plan(source), _scenario_of_plan(source)
+    path = animate_plan(plan, s, _backend(s.robot.structure, args), Path(args.out), frames=args.frames)
+    _print(args, f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_codegen(args) -> int:
+    from .backend import generate
+    from .scenario import load_robot
+
+    structures = [_structure(args.structure)] if args.structure else [load_robot(args.scenario).structure]
+    for structure in structures:
+        result = generate(structure, Path(args.out) if args.out else None, force=args.force)
+        _print(args, f"{structure}: {'reused' if result.reused else 'built'} {result.folder} in {result.seconds:.2f} s")
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    import casadi
+
+    from .backend import compiler_identity, default_cache_dir, find_compiler
+
+    cc = find_compiler()
+    print(f"rlplan {__version__}; Python {platform.python_version()}; casadi {casadi.__version__}; numpy {np.__version__}")
+    print(f"C compiler: {compiler_identity(cc) if cc else 'none found (in-process CasADi will be used)'}")
+    print(f"cache folder: {default_cache_dir()}")
+    print(f"backend: {'compiled' if cc else 'casadi'} (override with --backend)")
+    return EXIT_OK
+
+
+def cmd_bench(args) -> int:
+    from .benchmark import run_benchmarks
+
+    run_benchmarks(quick=args.quick, out_dir=Path(args.out), quiet=args.quiet)
+    return EXIT_OK
+
+
+def cmd_optimize(args) -> int:
+    from .optimal import optimize_cli
+
+    return optimize_cli(args, _scenario(args), _backend, _metadata, _Failure, EXIT_INFEASIBLE)
+
+
+# ---------------------------------------------------------------- parser
+
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(prog="rlplan", description=__doc__.split("\n\n")[0])
+    top.add_argument("--version", action="version", version=f"rlplan {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--quiet", "-q", action="store_true", help="no progress bars or summaries")
+    common.add_argument("--backend", choices=("auto", "compiled", "casadi"), default="auto",
+                        help="compiled C (default when a compiler works) or in-process CasADi")
+    common.add_argument("--verbose", "-v", action="store_true", help="log what rlplan does")
+    scen = argparse.ArgumentParser(add_help=False)
+    scen.add_argument("scenario", help="a scenario file or builtin name, optionally NAME:CASE (e.g. paper:III-C)")
+    scen.add_argument("--case", help="the case to use from a file with several")
+    scen.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a field, e.g. object.spin_rate=0.03")
+    sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("reproduce", parents=[common], help="plan, simulate and plot the paper's cases; print a summary")
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(run=cmd_reproduce)
+    p = sub.add_parser("check", parents=[common, scen], help="validate a scenario file without running it")
+    p.set_defaults(run=cmd_check)
+    p = sub.add_parser("plan", parents=[common, scen], help="plan a scenario; write the plan (npz + csv)")
+    p.add_argument("--out", help="plan file (.npz); default results/<case>-plan.npz")
+    p.set_defaults(run=cmd_plan)
+    p = sub.add_parser("simulate", parents=[common], help="simulate a plan file or a scenario under tracking control")
+    p.add_argument("source", help="a plan file (.npz) or a scenario")
+    p.add_argument("--case"), p.add_argument("--set", action="append", metavar="PATH=VALUE")
+    p.add_argument("--law", choices=("pd", "computed_torque", "none"))
+    p.add_argument("--kp", type=float), p.add_argument("--kd", type=float)
+    p.add_argument("--out", help="simulation file (.npz); default results/<case>-sim.npz")
+    p.set_defaults(run=cmd_simulate)
+    p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
+    p.add_argument("--out", help="plan file (.npz); default results/<case>-optimal.npz")
+    p.add_argument("--intervals", type=int, default=None, help="collocation intervals")
+    p.add_argument("--warm-start", choices=("none", "A", "B", "C"), default="B", help="initial guess from a paper strategy")
+    p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
+    p.set_defaults(run=cmd_optimize)
+    p = sub.add_parser("figures", parents=[common], help="write all of the paper's figures")
+    p.add_argument("--out", default="figures", help="output folder (default: figures)")
+    p.set_defaults(run=cmd_figures)
+    p = sub.add_parser("animate", parents=[common], help="animate a plan file (GIF, or MP4 with ffmpeg)")
+    p.add_argument("plan"), p.add_argument("--out", default="plan.gif"), p.add_argument("--frames", type=int, default=120)
+    p.set_defaults(run=cmd_animate)
+    p = sub.add_parser("codegen", parents=[common], help="generate and compile the model's C functions")
+    p.add_argument("--scenario", default="paper", help="build for this scenario's robot structure (default: paper)")
+    p.add_argument("--structure", help="links per arm, e.g. 3,3 (instead of --scenario)")
+    p.add_argument("--out", help="cache folder (default: see rlplan info)")
+    p.add_argument("--force", action="store_true", help="rebuild even when the cache is current")
+    p.set_defaults(run=cmd_codegen)
+    p = sub.add_parser("bench", parents=[common], help="run the benchmarks; print a table and write JSON")
+    p.add_argument("--quick", action="store_true", help="few repetitions, to prove the benchmarks work")
+    p.add_argument("--out", default="benchmarks/results", help="folder for the JSON")
+    p.set_defaults(run=cmd_bench)
+    p = sub.add_parser("info", parents=[common], help="versions, backend, cache folder, compiler")
+    p.set_defaults(run=cmd_info)
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.run(args)
+    except _Failure as exc:
+        print(f"rlplan: {exc}", file=sys.stderr)
+        return exc.code
+    except (ScenarioError, ResultFileError) as exc:
+        print(f"rlplan: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except BuildError as exc:
+        print(f"rlplan: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return EXIT_BUILD
+    except PlanError as exc:
+        print(f"rlplan: {exc}", file=sys.stderr)
+        return EXIT_SINGULAR
+    except RlplanError as exc:
+        print(f"rlplan: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("rlplan: interrupted; no partial result was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""Saving and loading results: an ``.npz`` of arrays plus a JSON header, written atomically.
+
+The header records the format, the scenario and its hash, the backend and versions, and a
+SHA-256 of every array, so a truncated or tampered file is refused on load. Files are
+written to a temporary name in the same folder and renamed into place: an interrupted run
+never leaves a partial file or overwrites an earlier result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ResultFileError
+from .plan import Plan, SegmentRecord, Stop
+
+FORMAT = "rlplan-result/1"
+PLAN_ARRAYS = ("t", "q", "qdot", "qddot", "x_h", "xdot_h", "S", "S_J_g", "S_J_g_arms", "segment", "residual", "error")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _digest(array: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(array).tobytes() + str(array.dtype).encode() + str(array.shape).encode()).hexdigest()
+
+
+def save_arrays(path: Path, kind: str, arrays: dict[str, np.ndarray], header: dict) -> Path:
+    """An npz of ``arrays`` with a ``header`` (JSON) that checksums them."""
+    header = {**header, "format": FORMAT, "kind": kind, "arrays": {k: _digest(np.asarray(v)) for k, v in arrays.items()}}
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, __header__=np.frombuffer(json.dumps(header, default=str).encode(), dtype=np.uint8), **arrays)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays and header of a result file, verified; ResultFileError if anything is off."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            contents = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ResultFileError(f"{path}: no such file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise ResultFileError(f"{path}: not a readable rlplan result ({type(exc).__name__}: {exc})") from None
+    if "__header__" not in contents:
+        raise ResultFileError(f"{path}: no rlplan header")
+    try:
+        header = json.loads(contents.pop("__header__").tobytes().decode())
+    except (ValueError, UnicodeDecodeError):
+        raise ResultFileError(f"{path}: the header is corrupted") from None
+    if header.get("format") != FORMAT or header.get("kind") != kind:
+        raise ResultFileError(f"{path}: expected a {FORMAT} {kind!r} file, found {header.get('format')!r} {header.get('kind')!r}")
+    expected = header.get("arrays", {})
+    if set(expected) != set(contents):
+        raise ResultFileError(f"{path}: arrays {sorted(set(expected) ^ set(contents))} are missing or unexpected")
+    for name, digest in expected.items():
+        if _digest(contents[name]) != digest:
+            raise ResultFileError(f"{path}: array {name!r} does not match its checksum (the file was modified)")
+    return contents, header
+
+
+def save_plan(plan: Plan, path: Path, metadata: dict | None = None) -> Path:
+    arrays = {name: getattr(plan, name) for name in PLAN_ARRAYS}
+    if plan.stop is not None:
+        arrays["stop_q"] = plan.stop.q
+    header = {
+        "status": plan.status,
+        "backend": plan.backend,
+        "scenario_hash": plan.scenario_hash,
+        "segments": [asdict(s) for s in plan.segments],
+        "stop": None if plan.stop is None else {k: v for k, v in asdict(plan.stop).items() if k != "q"},
+        "metadata": metadata or {},
+    }
+    return save_arrays(path, "plan", arrays, header)
+
+
+def load_plan(path: Path) -> Plan:
+    arrays, header = load_arrays(path, "plan")
+    try:
+        segments = tuple(SegmentRecord(s["level"], tuple(s["independent"]), s["t0"], s["t1"]) for s in header["segments"])
+        stop = None
+        if header["stop"] is not None:
+            stop = Stop(q=arrays.pop("stop_q"), **header["stop"])
+        return Plan(**{name: arrays[name] for name in PLAN_ARRAYS}, segments=segments, status=header["status"],
+                    stop=stop, backend=header["backend"], scenario_hash=header["scenario_hash"])
+    except (KeyError, TypeError) as exc:
+        raise ResultFileError(f"{path}: incomplete plan header ({exc})") from None
+
+
+def plan_metadata(path: Path) -> dict:
+    """The ``metadata`` a plan was saved with (scenario, versions ...)."""
+    return load_arrays(path, "plan")[1].get("metadata", {})

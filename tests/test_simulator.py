@@ -1,0 +1,73 @@
+"""The simulator conserves what physics conserves, and verifies the paper's III-B plan."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import random_state
+from rlplan.planner import plan_segments
+from rlplan.simulator import SimulationOptions, hermite, simulate_free, simulate_plan
+
+
+@pytest.fixture(scope="module")
+def III_B(paper, paper_backend):
+    p = paper.robot.parameters()
+    return plan_segments(paper_backend, p, paper.q0, paper.segments, paper.planner)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_torque_free_motion_conserves_energy_and_momenta_over_120_s(paper, paper_backend, seed):
+    q0, v0 = random_state(paper.robot, seed, speed=0.3)
+    sim = simulate_free(paper_backend, paper.robot.parameters(), q0, v0, duration=120.0, dt=0.01)
+    h0, T0 = sim.h[0], sim.T[0]
+    assert np.abs(sim.h - h0).max() <= 1e-10 * np.abs(h0).max()
+    assert np.abs(sim.T - T0).max() <= 1e-10 * T0
+    assert sim.metrics.max_step_error <= 1e-10
+    # the motion is not trivial: the base turns and the arms swing
+    assert np.ptp(sim.q[:, 2]) > 1e-3 and np.ptp(sim.q[:, 3:], axis=0).min() > 0.1
+
+
+def test_momentum_is_conserved_under_arbitrary_joint_torques(paper, paper_backend, III_B):
+    """PD tracking applies large, varying joint torques; the free-floating system keeps its momentum."""
+    p = paper.robot.parameters()
+    sim = simulate_plan(paper_backend, p, III_B, SimulationOptions(law="pd", kp=400.0, kd=5.0))
+    scale = np.abs(np.asarray(paper_backend["momentum"](sim.q[0], np.r_[0, 0, 0, np.ones(6)], p)[0])).max()
+    assert np.abs(sim.h - sim.h[0]).max() <= 1e-10 * scale
+    assert sim.metrics.peak_torque[0] > 0
+
+
+def test_the_III_B_plan_under_pd_control_is_reactionless_and_reaches_the_targets(paper, paper_backend, III_B):
+    p = paper.robot.parameters()
+    pd = simulate_plan(paper_backend, p, III_B, SimulationOptions(law="pd", kp=49.0, kd=16.0))
+    assert pd.metrics.max_omega_base < 1e-5  # the paper: O(1e-6)
+    assert max(pd.metrics.ee_position_error) < 1e-3 and max(pd.metrics.ee_velocity_error) < 1e-3
+    np.testing.assert_allclose(pd.x_h[-1][[0, 1, 3, 4]], [2.0, 1.5, 2.0, 0.5], atol=1e-3)
+    assert pd.metrics.momentum_change[1] < 1e-10  # the paper's ReDySim: O(1e-7)
+    ct = simulate_plan(paper_backend, p, III_B, SimulationOptions(law="computed_torque", kp=49.0, kd=16.0))
+    assert ct.metrics.max_omega_base * 10 <= pd.metrics.max_omega_base
+    assert max(ct.metrics.ee_position_error) < 1e-8
+
+
+def test_hermite_reference_reproduces_a_quintic_exactly():
+    t = np.array([0.0, 0.5, 1.5])
+    f = lambda x: (x**5 - 2 * x**3 + x, 5 * x**4 - 6 * x**2 + 1, 20 * x**3 - 12 * x)
+    x, v, a = (np.array(c)[:, None] for c in f(t))
+    interval = np.array([0, 0, 1, 1])
+    s = np.array([0.0, 0.3, 0.5, 1.0])
+    times = t[interval] + s * (t[interval + 1] - t[interval])
+    got = hermite(t, x, v, a, interval, s)
+    for g, e in zip(got, f(times)):
+        np.testing.assert_allclose(g.ravel(), e, atol=1e-12)
+
+
+def test_segment_boundaries_with_a_velocity_jump_are_integrated_without_refining_everywhere(paper_backend):
+    from rlplan.scenario import load_scenario
+
+    s = load_scenario("paper:IV-C")
+    p = s.robot.parameters()
+    plan = plan_segments(paper_backend, p, s.q0, s.segments, s.planner)
+    sim = simulate_plan(paper_backend, p, plan, SimulationOptions())
+    assert sim.metrics.max_step_error <= 1e-10
+    assert sim.substeps <= 4
+    assert sim.metrics.max_omega_base < 1e-3  # the notes: O(1e-4) for 40 s stages under PD
