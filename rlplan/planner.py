@@ -53,6 +53,9 @@ class SegmentSpec:
     start_velocity : start velocities (default: the actual velocity at the segment start)
     via : intermediate points (eq 16); xi_dot : null-space velocity, a function of time from the
           segment start returning one value per coordinate of the level (eq 15, 17), or None
+    profiles : optional {coordinate: profile} replacing the quintics of those coordinates; a
+          profile has ``evaluate(t) -> (x, xdot, xddot)`` with t from the segment start (the
+          optimal planner passes its own joint trajectories this way)
     """
 
     level: str
@@ -63,6 +66,7 @@ class SegmentSpec:
     start_velocity: Mapping[str, float] | None = None
     via: tuple[ViaPoint, ...] = ()
     xi_dot: XiDot | None = None
+    profiles: Mapping[str, object] | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +125,9 @@ def _profiles(spec: SegmentSpec, structure, x0, xdot0, field_name: str) -> dict[
     profiles = {}
     for name in spec.independent:
         i = names.index(name)
+        if spec.profiles and name in spec.profiles:
+            profiles[i] = spec.profiles[name]
+            continue
         knots = [Knot(0.0, float(x0[i]), float(start_velocity.get(name, xdot0[i])))]
         for via in spec.via:
             if name in via.position:

@@ -78,3 +78,23 @@ class PiecewiseQuintic:
                 for o, values in zip(out, piece.evaluate(t[sel])):
                     o[sel] = values
         return tuple(out)
+
+
+@dataclass(frozen=True)
+class PiecewiseQuadratic:
+    """Constant acceleration between knots (a C1 path): x_k, xdot_k at times t_k, xddot_k on [t_k, t_k+1).
+
+    The optimal planner's joint trajectories; times are relative to the segment start.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    xddot: np.ndarray
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2)
+        tau = t - self.t[k]
+        a = self.xddot[k]
+        return self.x[k] + self.xdot[k] * tau + 0.5 * a * tau**2, self.xdot[k] + a * tau, a

@@ -1,0 +1,407 @@
+"""The ``rlplan`` command line, run as a user runs it (``python -m rlplan.cli``): every
+subcommand, its exit code, its one-line failure messages, and where it writes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlplan import __version__
+from rlplan.cli import main
+from rlplan.results import load_arrays, load_plan, plan_metadata
+from rlplan.scenario import load_scenario
+
+PAPER_TEXT = resources.files("rlplan.data").joinpath("paper.toml").read_text(encoding="utf-8")
+COMMANDS = ("reproduce", "check", "plan", "simulate", "optimize", "figures", "animate", "codegen", "bench", "info")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def env(paper_backend, cache_dir):
+    """The environment of every run: the session's cache (the paper robot already compiled)."""
+    assert paper_backend.kind == "compiled"
+    return {**os.environ, "RLPLAN_CACHE_DIR": str(cache_dir), "MPLBACKEND": "Agg"}
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+def rlplan(env, *args, cwd=None, timeout=600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rlplan.cli", *map(str, args)], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=timeout)
+
+
+def run_main(capsys, *args) -> subprocess.CompletedProcess:
+    """``rlplan.cli.main`` in this process (for the quick commands): its exit code and output."""
+    capsys.readouterr()
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:  # argparse: --help, usage errors
+        code = exc.code
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, out.out, out.err)
+
+
+def assert_ok(result) -> None:
+    assert result.returncode == 0, f"exit {result.returncode}\nstdout: {result.stdout}\nstderr: {result.stderr}"
+
+
+def failure_line(result, code: int) -> str:
+    """The single line a failed command prints (no traceback), checked for its exit code."""
+    assert result.returncode == code, f"exit {result.returncode}, expected {code}\nstderr: {result.stderr}"
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, f"expected a one-line message, got:\n{result.stderr}"
+    assert lines[0].startswith("rlplan: "), lines[0]
+    assert "Traceback" not in result.stderr
+    return lines[0]
+
+
+BACKGROUND = {
+    "reproduce": lambda work: ("reproduce", "--no-figures", "--out", work / "reproduce", "--quiet"),
+    "figures": lambda work: ("figures", "--out", work / "figures"),
+    "bench": lambda work: ("bench", "--quick", "--out", work / "bench", "--quiet"),
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def long_runs(env, work):
+    """The long commands, started together before the first test of this file and collected by
+    their own tests: they run on the second core while the short tests run on the first."""
+    running = {}
+    for name, args in BACKGROUND.items():
+        if name == "bench" and importlib.util.find_spec("rlplan.benchmark") is None:
+            continue
+        command = [sys.executable, "-m", "rlplan.cli", *map(str, args(work))]
+        running[name] = (command, subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                                   text=True, env=env, cwd=work))
+    finished = {}
+
+    def result(name: str) -> subprocess.CompletedProcess:
+        if name not in finished:
+            command, process = running[name]
+            out, err = process.communicate(timeout=900)
+            finished[name] = subprocess.CompletedProcess(command, process.returncode, out, err)
+        return finished[name]
+
+    yield result
+    for _, process in running.values():
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+@pytest.fixture(scope="module")
+def invalid_scenario(work) -> Path:
+    """paper.toml with the base mass made negative."""
+    text = PAPER_TEXT.replace("mass = 500.0", "mass = -500.0", 1)
+    assert text != PAPER_TEXT
+    path = work / "negative-mass.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def plan_file(env, work) -> Path:
+    out = work / "plans" / "deeper" / "III-B.npz"
+    result = rlplan(env, "plan", "paper:III-B", "--out", out, cwd=work)
+    assert_ok(result)
+    return out
+
+
+# ---------------------------------------------------------------- help, version, info
+
+@pytest.mark.parametrize("command", (None,) + COMMANDS)
+def test_help(command, capsys):
+    argv = ([command] if command else []) + ["--help"]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: rlplan{' ' + command if command else ''}"), out[:200]
+    if command is None:
+        for name in COMMANDS:
+            assert name in out
+
+
+def test_help_through_the_interpreter(env):
+    result = rlplan(env, "plan", "--help")
+    assert_ok(result)
+    assert "--set" in result.stdout and "--out" in result.stdout
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"rlplan {__version__}"
+
+
+def test_no_command_and_an_unknown_command_exit_2(capsys):
+    for args in ((), ("frobnicate",), ("plan",), ("plan", "paper:III-B", "--bogus")):
+        result = run_main(capsys, *args)
+        assert result.returncode == 2, (args, result.stderr)
+        assert "usage: rlplan" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_info(env, cache_dir):
+    result = rlplan(env, "info")
+    assert_ok(result)
+    assert f"rlplan {__version__}" in result.stdout and "casadi" in result.stdout
+    assert f"cache folder: {cache_dir}" in result.stdout
+    assert "C compiler:" in result.stdout and "backend: compiled" in result.stdout
+
+
+# ---------------------------------------------------------------- check and bad input
+
+@pytest.mark.parametrize("case", ["III-B", "III-C", "IV-A", "IV-B", "IV-C"])
+def test_check_accepts_every_paper_case(capsys, case):
+    result = run_main(capsys, "check", f"paper:{case}")
+    assert_ok(result)
+    assert result.stdout.startswith(f"paper:{case}: valid.")
+    assert load_scenario(f"paper:{case}").hash[:12] in result.stdout
+
+
+def test_check_an_invalid_scenario_names_the_field(env, capsys, invalid_scenario):
+    for result in (rlplan(env, "check", f"{invalid_scenario}:III-B"),
+                   run_main(capsys, "check", invalid_scenario, "--case", "III-B")):
+        line = failure_line(result, 2)
+        assert "robot.base.mass" in line and "-500" in line
+
+
+def test_check_a_file_with_several_cases_asks_for_one(capsys):
+    line = failure_line(run_main(capsys, "check", "paper"), 2)
+    assert "cases" in line and "III-B" in line
+    line = failure_line(run_main(capsys, "check", "paper:V-Z"), 2)
+    assert "cases" in line and "V-Z" in line
+
+
+@pytest.mark.parametrize("content", [
+    "[robot.base\nmass = 500.0\n",
+    "robot = { base = { mass = 500.0 }\n",
+    PAPER_TEXT[: len(PAPER_TEXT) // 2] + "\n[[[",
+    b"\xff\xfe\x00garbage\x80",
+], ids=["unclosed-table", "unclosed-inline-table", "cut-in-half", "not-utf8"])
+def test_a_corrupted_toml_file_exits_2_with_one_line(env, capsys, work, content):
+    path = work / "corrupted.toml"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    line = failure_line(run_main(capsys, "check", path), 2)
+    assert str(path) in line
+    line = failure_line(rlplan(env, "plan", path, "--out", work / "never.npz"), 2)
+    assert str(path) in line
+
+
+def test_a_nonexistent_scenario_file_exits_2_with_one_line(env, capsys, work):
+    missing = work / "no" / "such" / "scenario.toml"
+    line = failure_line(rlplan(env, "check", missing, cwd=work), 2)
+    assert str(missing) in line
+    for command in ("plan", "simulate"):
+        line = failure_line(run_main(capsys, command, missing, "--out", work / "never.npz"), 2)
+        assert str(missing) in line
+
+
+def test_set_overrides_are_validated(capsys):
+    line = failure_line(run_main(capsys, "check", "paper:III-B", "--set", "robot.base.mass=-1"), 2)
+    assert "robot.base.mass" in line
+    line = failure_line(run_main(capsys, "check", "paper:III-B", "--set", "object.spin_rate"), 2)
+    assert "path=value" in line
+    line = failure_line(run_main(capsys, "check", "paper:III-B", "--set", "robot..mass=1"), 2)
+    assert "robot..mass" in line
+    result = run_main(capsys, "check", "paper:III-B", "--set", "object.spin_rate=0.03", "--set", "planner.dt=0.02")
+    assert_ok(result)
+
+
+def test_a_failing_command_does_not_touch_an_existing_result(env, work, invalid_scenario, plan_file):
+    """An invalid scenario, a corrupted plan: nothing is written, the sentinel stays as it was."""
+    folder = work / "sentinel"
+    folder.mkdir()
+    sentinel = folder / "result.npz"
+    sentinel.write_bytes(b"an earlier result")
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    for command in ("plan", "simulate"):
+        line = failure_line(rlplan(env, command, f"{invalid_scenario}:III-B", "--out", sentinel, cwd=work), 2)
+        assert "robot.base.mass" in line
+    corrupted = work / "corrupted-plan.npz"
+    corrupted.write_bytes(plan_file.read_bytes()[:5000])
+    line = failure_line(rlplan(env, "simulate", corrupted, "--out", sentinel, cwd=work), 2)
+    assert str(corrupted) in line
+    line = failure_line(rlplan(env, "animate", corrupted, "--out", folder / "movie.gif", cwd=work), 2)
+    assert str(corrupted) in line
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+
+
+def test_an_absurd_duration_is_refused_not_a_traceback(env, work):
+    """1e12 s at dt = 0.01 s is 1e14 steps: refused as bad input naming the field, not an
+    out-of-memory traceback from inside the planner."""
+    out = work / "absurd.npz"
+    line = failure_line(rlplan(env, "plan", "paper:III-B", "--set", "segments[0].duration=1e12", "--out", out), 2)
+    assert "segments[0].duration" in line or "planner.dt" in line
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- plan
+
+def test_plan_writes_where_out_says(plan_file):
+    assert plan_file.is_file() and plan_file.with_suffix(".csv").is_file()
+    plan = load_plan(plan_file)
+    assert plan.ok and plan.t[-1] == pytest.approx(120.0) and plan.backend == "compiled"
+    meta = plan_metadata(plan_file)
+    scenario = load_scenario("paper:III-B")
+    assert meta["scenario_label"] == "paper:III-B" and meta["scenario_hash"] == scenario.hash == plan.scenario_hash
+    header = plan_file.with_suffix(".csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t_s", "x_b_m", "y_b_m", "theta_b_rad"] and "omega_b_rad_s" in header and "S" in header
+    rows = plan_file.with_suffix(".csv").read_text().splitlines()
+    assert len(rows) == 1 + len(plan.t)
+    assert [p.name for p in plan_file.parent.iterdir() if p.name.startswith(".")] == []
+
+
+def test_plan_at_the_singularity_exits_3_naming_the_time(env, work):
+    """III-C stops at t = 62.1 s; the CLI writes the plan up to there (here at the default path)."""
+    result = rlplan(env, "plan", "paper:III-C", cwd=work)
+    line = failure_line(result, 3)
+    assert re.search(r"t = 62\.1\d* s", line), line
+    assert "singular" in line
+    out = work / "results" / "paper_III-C-plan.npz"
+    assert str(out.relative_to(work)) in line or str(out) in line
+    plan = load_plan(out)
+    assert plan.status == "singular" and plan.t[-1] == pytest.approx(62.1, abs=0.01)
+    assert plan.stop.time == pytest.approx(62.1, abs=0.01)
+
+
+def test_set_makes_the_singular_case_plannable(env, work):
+    out = work / "III-C-at-rest.npz"
+    result = rlplan(env, "plan", "paper:III-C", "--set", "object.spin_rate=0.0", "--out", out)
+    assert_ok(result)
+    assert "ok" in result.stdout
+    plan = load_plan(out)
+    assert plan.ok and plan.t[-1] == pytest.approx(120.0)
+    meta = plan_metadata(out)
+    assert meta["scenario"]["object"]["spin_rate"] == 0.0
+    # the override changes the scenario's hash: the result records what was actually planned
+    assert meta["scenario_hash"] != load_scenario("paper:III-C").hash
+    assert meta["scenario_hash"] == load_scenario("paper:III-C", overrides=("object.spin_rate=0.0",)).hash
+
+
+# ---------------------------------------------------------------- simulate
+
+def test_simulate_a_plan_file_and_the_same_scenario_agree(env, work, plan_file):
+    from_file, from_scenario = work / "sim" / "from-file.npz", work / "sim" / "from-scenario.npz"
+    a = rlplan(env, "simulate", plan_file, "--out", from_file)
+    assert_ok(a)
+    b = rlplan(env, "simulate", "paper:III-B", "--out", from_scenario)
+    assert_ok(b)
+    for out in (from_file, from_scenario):
+        assert out.is_file() and out.with_suffix(".csv").is_file()
+        assert "max |omega_base|" in (a.stdout if out == from_file else b.stdout)
+    arrays_a, header_a = load_arrays(from_file, "simulation")
+    arrays_b, header_b = load_arrays(from_scenario, "simulation")
+    assert header_a["law"] == header_b["law"] == "pd"
+    assert header_a["scenario_hash"] == header_b["scenario_hash"] == load_scenario("paper:III-B").hash
+    for key in ("t", "q", "v", "tau", "h"):
+        assert np.array_equal(arrays_a[key], arrays_b[key]), key
+    assert header_a["metrics"]["max_omega_base"] < 1e-4
+
+
+def test_simulate_with_another_law(env, work, plan_file):
+    out = work / "sim" / "computed-torque.npz"
+    result = rlplan(env, "simulate", plan_file, "--law", "computed_torque", "--out", out)
+    assert_ok(result)
+    _, header = load_arrays(out, "simulation")
+    assert header["law"] == "computed_torque"
+    assert header["metrics"]["max_omega_base"] < 1e-9
+
+
+# ---------------------------------------------------------------- reproduce, figures, animate
+
+def test_reproduce_without_figures(long_runs, work):
+    out = work / "reproduce"
+    result = long_runs("reproduce")
+    assert_ok(result)
+    names = sorted(p.name for p in out.iterdir())
+    cases = ("III-B", "III-C", "IV-A", "IV-B", "IV-C")
+    assert names == sorted([f"{c}-plan.{ext}" for c in cases for ext in ("npz", "csv")] + ["summary.json"])
+    rows = json.loads((out / "summary.json").read_text())
+    assert [r["case"] for r in rows] == [f"paper:{c}" for c in cases]
+    status = {r["case"]: r["status"] for r in rows}
+    assert status == {"paper:III-B": "ok", "paper:III-C": "singular", "paper:IV-A": "ok", "paper:IV-B": "ok", "paper:IV-C": "ok"}
+    iii_c = rows[1]
+    assert iii_c["duration_s"] == pytest.approx(62.1, abs=0.01)
+    for case in cases:
+        assert load_plan(out / f"{case}-plan.npz").status == status[f"paper:{case}"]
+
+
+def test_figures(long_runs, work):
+    out = work / "figures"
+    result = long_runs("figures")
+    assert_ok(result)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [f"fig{n:02d}.png" for n in range(2, 23)]
+    for name in names:
+        assert (out / name).read_bytes()[:8] == PNG, name
+    assert "wrote 21 figures" in result.stdout
+
+
+def test_animate(env, work, plan_file):
+    out = work / "movies" / "III-B.gif"
+    result = rlplan(env, "animate", plan_file, "--out", out, "--frames", "6")
+    assert_ok(result)
+    written = Path(result.stdout.strip().split("wrote ", 1)[1])
+    assert written.parent == out.parent and written.is_file()
+    magic = written.read_bytes()[:12]
+    assert magic[:6] in (b"GIF87a", b"GIF89a") or magic[4:8] == b"ftyp"  # GIF, or MP4 with ffmpeg
+    assert [p.name for p in out.parent.iterdir()] == [written.name]  # no temporary file left
+
+
+# ---------------------------------------------------------------- codegen, bench, optimize
+
+def test_codegen_builds_then_reuses(env, work):
+    out = work / "generated"
+    first = rlplan(env, "codegen", "--structure", "1", "--out", out)
+    assert_ok(first)
+    assert "(1,): built" in first.stdout
+    folders = [p for p in out.iterdir() if not p.name.startswith(".")]
+    assert len(folders) == 1 and (folders[0] / "manifest.json").is_file()
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+    again = rlplan(env, "codegen", "--structure", "1", "--out", out)
+    assert_ok(again)
+    assert "(1,): reused" in again.stdout and str(folders[0]) in again.stdout
+
+
+def test_codegen_of_the_paper_robot_reuses_the_session_cache(env, cache_dir):
+    result = rlplan(env, "codegen")
+    assert_ok(result)
+    assert "(3, 3): reused" in result.stdout and str(cache_dir) in result.stdout
+
+
+@pytest.mark.parametrize("structure", ["0", "1,,2", "x", "3,-1"])
+def test_codegen_refuses_a_bad_structure(capsys, structure):
+    line = failure_line(run_main(capsys, "codegen", "--structure", structure), 2)
+    assert "--structure" in line
+
+
+def test_bench_quick(long_runs, work):
+    assert importlib.util.find_spec("rlplan.benchmark") is not None, "rlplan.benchmark has not landed yet"
+    out = work / "bench"
+    result = long_runs("bench")
+    assert_ok(result)
+    written = list(out.glob("*.json"))
+    assert written, f"bench --quick wrote no JSON into {out}"
+    for path in written:
+        json.loads(path.read_text())
+
+
+def test_optimize_help(env):
+    result = rlplan(env, "optimize", "--help")
+    assert_ok(result)
+    for option in ("--intervals", "--warm-start", "--max-time", "--out"):
+        assert option in result.stdout
