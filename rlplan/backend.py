@@ -51,6 +51,8 @@ class Backend:
     functions: dict[str, ca.Function] = field(repr=False)
     library: Path | None = None
     key: str = ""
+    #: cached buffer-interface wrappers (rlplan.calls); not part of the backend's identity
+    calls: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __getitem__(self, name: str) -> ca.Function:
         return self.functions[name]

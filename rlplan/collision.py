@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .calls import map_columns
+
 #: a link's first joint sits on the base; its first centimetre is not checked against the base
 MOUNT_MARGIN = 0.01
 
@@ -110,8 +112,8 @@ def clearances(plan, scenario, backend=None, tolerance: float = 1e-6) -> Clearan
 
     backend = backend or load_backend(scenario.robot.structure, prefer="casadi")
     p = scenario.robot.parameters()
-    points = np.asarray(backend["chain_points"].map(len(plan.t))(plan.q.T, p))  # 2 x (M * columns)
     columns = sum(n + 1 for n in scenario.robot.structure)
+    points = map_columns(backend, "chain_points", plan.q.T, p)[0]  # 2 x (M * columns)
     points = points.reshape(2, len(plan.t), columns).transpose(1, 2, 0)  # (M, columns, 2)
     links, owner, first, c = [], [], [], 0
     for k, n in enumerate(scenario.robot.structure):

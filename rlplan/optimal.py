@@ -34,6 +34,7 @@ import numpy as np
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .calls import map_columns
 from .coordinates import coordinate_names, mask_of
 from .errors import ScenarioError
 from .plan import Plan
@@ -124,7 +125,7 @@ class OptimalResult:
 
 def plan_energy(backend: Backend, p: np.ndarray, plan: Plan) -> float:
     """int tau^T tau dt along a plan, tau from the free-floating inverse dynamics (N^2 m^2 s)."""
-    tau = np.asarray(backend["inverse_dynamics"].map(len(plan.t))(plan.q.T, plan.qdot.T, plan.qddot[:, kin.BASE_DOF:].T, p)[0]).T
+    tau = map_columns(backend, "inverse_dynamics", plan.q.T, plan.qdot.T, plan.qddot[:, kin.BASE_DOF:].T, p)[0].T
     return float(np.trapezoid((tau**2).sum(axis=1), plan.t))
 
 

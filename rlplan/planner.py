@@ -20,6 +20,7 @@ import numpy as np
 
 from . import planar as kin
 from .backend import Backend
+from .calls import buffered, map_columns
 from .coordinates import coordinate_index, coordinate_names, mask_of
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
@@ -181,7 +182,7 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, dura
     w_stage = _inputs(profiles, xi_dot, size, (t[:-1, None] + h * stage[None, :]).ravel())
     W = w_stage.reshape(steps, len(stage) * 2 * size).T  # column j: step j's stage inputs, stage after stage
     C = np.concatenate([mask, p])
-    rate, chunk = backend[f"{level}_rate"], backend[f"{level}_chunk"]
+    rate, chunk = backend[f"{level}_rate"], buffered(backend, f"{level}_chunk")
     k1, S0 = rate(q0, _inputs(profiles, xi_dot, size, t[:1])[0], C)
     threshold = max(options.S_min, options.S_relative * float(S0)) if np.isfinite(float(S0)) else options.S_min
     y, k = np.asarray(q0, float), np.asarray(k1).ravel()
@@ -191,8 +192,7 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, dura
         used = block.shape[1]
         if used < CHUNK_STEPS:  # pad the last chunk by repeating its final inputs; the extra steps are discarded
             block = np.hstack([block, np.repeat(block[:, -1:], CHUNK_STEPS - used, axis=1)])
-        out = chunk(y, k, block, C, h)
-        Y, K, S, E = (np.asarray(o)[:, :used] for o in out)
+        Y, K, S, E = (o[:, :used] for o in chunk(y, k, block, C, h))
         qs.append(Y), qdots.append(K), Ss.append(S.ravel()), errs.append(E.ravel())
         y, k = Y[:, -1], K[:, -1]
         if progress is not None:
@@ -268,10 +268,8 @@ def plan_segments(
         if len(index):
             t_rel = run.t[index]
             size = len(mask)
-            accel = backend[f"{spec.level}_accel"].map(len(index))
-            qddot = np.asarray(accel(run.q[index].T, _inputs(profiles, spec.xi_dot, size, t_rel).T,
-                                     _inputs(profiles, spec.xi_dot, size, t_rel, derivative=True).T,
-                                     np.concatenate([mask, p]))).T
+            qddot = map_columns(backend, f"{spec.level}_accel", run.q[index].T, _inputs(profiles, spec.xi_dot, size, t_rel).T,
+                                _inputs(profiles, spec.xi_dot, size, t_rel, derivative=True).T, np.concatenate([mask, p]))[0].T
             pieces.append((s, t_rel + t_offset, run.q[index], run.qdot[index], run.S[index], run.err[index], qddot))
         records.append(SegmentRecord(spec.level, tuple(spec.independent), t_offset, t_offset + (run.t[last] if last >= 0 else 0.0)))
         if run.bad is not None:
@@ -294,13 +292,12 @@ def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
     err = np.concatenate([piece[5] for piece in pieces])
     qddot = np.vstack([piece[6] for piece in pieces])
     segment = np.concatenate([np.full(len(piece[1]), piece[0]) for piece in pieces])
-    observe = backend["observe"].map(len(t))
-    out = observe(q=q.T, v=qdot.T, p=p)
+    out = dict(zip(backend["observe"].name_out(), map_columns(backend, "observe", q.T, qdot.T, p)))
     return Plan(
         t=t, q=q, qdot=qdot, qddot=qddot,
-        x_h=np.asarray(out["x_h"]).T, xdot_h=np.asarray(out["xdot_h"]).T,
-        S=S, S_J_g=np.asarray(out["S_J_g"]).ravel(), S_J_g_arms=np.asarray(out["S_J_g_arms"]).T,
-        segment=segment, residual=np.abs(np.asarray(out["residual"])).ravel(), error=err,
+        x_h=out["x_h"].T, xdot_h=out["xdot_h"].T,
+        S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"].T,
+        segment=segment, residual=np.abs(out["residual"]).ravel(), error=err,
         segments=records, status=stop.reason if stop else OK, stop=stop,
         backend=backend.kind, scenario_hash=scenario_hash,
     )

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import planar as kin
 from .backend import Backend
+from .calls import buffered, map_columns
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
@@ -142,7 +143,7 @@ def _integrate(backend, y0, interval, s0, ds, lengths, reference, C, progress=No
     stage = DOPRI5.sample_times()
     W = reference(np.repeat(interval, len(stage)), (s0[:, None] + ds[:, None] * stage[None, :]).ravel())
     W = W.reshape(len(interval), -1).T
-    rate, chunk = backend["sim_rate"], backend["sim_chunk"]
+    rate, chunk = backend["sim_rate"], buffered(backend, "sim_chunk")
     k1, tau0 = rate(y0, reference(interval[:1], s0[:1])[0], C)
     y, k = np.asarray(y0, float), np.asarray(k1).ravel()
     Ys, Ks, Taus, Es = [y[:, None]], [k[:, None]], [np.asarray(tau0)], [np.zeros(1)]
@@ -152,7 +153,7 @@ def _integrate(backend, y0, interval, s0, ds, lengths, reference, C, progress=No
         if used < CHUNK_STEPS:  # pad with zero-length steps; their outputs are discarded
             block = np.hstack([block, np.repeat(block[:, -1:], CHUNK_STEPS - used, axis=1)])
             hs = np.concatenate([hs, np.zeros(CHUNK_STEPS - used)])
-        Y, K, Tau, E = (np.asarray(o)[:, :used] for o in chunk(y, k, block, C, hs[None, :]))
+        Y, K, Tau, E = (o[:, :used] for o in chunk(y, k, block, C, hs[None, :]))
         Ys.append(Y), Ks.append(K), Taus.append(Tau), Es.append(E.ravel())
         y, k = Y[:, -1], K[:, -1]
         if progress is not None:
@@ -231,9 +232,9 @@ def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C
 def _observe(backend, p, t, Y, Tau, phi_d, law, substeps, step_error, plan: Plan | None) -> Simulation:
     n_q = Y.shape[1] // 2
     q, v = Y[:, :n_q], Y[:, n_q:]
-    out = backend["observe"].map(len(t))(q=q.T, v=v.T, p=p)
-    x_h, xdot_h = np.asarray(out["x_h"]).T, np.asarray(out["xdot_h"]).T
-    h, T = np.asarray(out["h"]).T, np.asarray(out["T"]).ravel()
+    out = dict(zip(backend["observe"].name_out(), map_columns(backend, "observe", q.T, v.T, p)))
+    x_h, xdot_h = out["x_h"].T, out["xdot_h"].T
+    h, T = out["h"].T, out["T"].ravel()
     arms = x_h.shape[1] // kin.TASK_DIM
     if plan is not None:
         pos_err = tuple(float(np.linalg.norm(x_h[-1, 3 * k : 3 * k + 2] - plan.x_h[-1, 3 * k : 3 * k + 2])) for k in range(arms))

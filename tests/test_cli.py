@@ -7,6 +7,7 @@ import importlib.util
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 from importlib import resources
@@ -83,22 +84,26 @@ def long_runs(env, work):
         if name == "bench" and importlib.util.find_spec("rlplan.benchmark") is None:
             continue
         command = [sys.executable, "-m", "rlplan.cli", *map(str, args(work))]
-        running[name] = (command, subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                                   text=True, env=env, cwd=work))
+        # output to files, not pipes: a full pipe would stall a run nobody is reading yet
+        out, err = open(work / f"{name}.stdout", "w+"), open(work / f"{name}.stderr", "w+")
+        running[name] = (command, out, err, subprocess.Popen(command, stdout=out, stderr=err, text=True, env=env,
+                                                             cwd=work, start_new_session=True))
     finished = {}
 
     def result(name: str) -> subprocess.CompletedProcess:
         if name not in finished:
-            command, process = running[name]
-            out, err = process.communicate(timeout=900)
-            finished[name] = subprocess.CompletedProcess(command, process.returncode, out, err)
+            command, out, err, process = running[name]
+            process.wait(timeout=900)
+            out.seek(0), err.seek(0)
+            finished[name] = subprocess.CompletedProcess(command, process.returncode, out.read(), err.read())
         return finished[name]
 
     yield result
-    for _, process in running.values():
+    for _, out, err, process in running.values():  # a run whose test was deselected: stop it and its compilers
         if process.poll() is None:
-            process.kill()
+            os.killpg(process.pid, signal.SIGKILL)
             process.wait()
+        out.close(), err.close()
 
 
 @pytest.fixture(scope="module")
@@ -405,3 +410,26 @@ def test_optimize_help(env):
     assert_ok(result)
     for option in ("--intervals", "--warm-start", "--max-time", "--out"):
         assert option in result.stdout
+
+
+@pytest.fixture
+def blocker(work):
+    """A regular file where an output folder would have to be."""
+    path = work / "a-regular-file"
+    path.write_text("not a folder")
+    yield path
+    assert path.read_text() == "not a folder"
+
+
+def test_plan_to_an_unwritable_out_path_is_a_one_line_failure(env, blocker):
+    """--out under a regular file cannot be written: exit 2 with one line naming the path, not
+    an OSError traceback."""
+    result = rlplan(env, "plan", "paper:III-B", "--set", "segments[0].duration=2.0", "--out", blocker / "plan.npz")
+    assert str(blocker) in failure_line(result, 2)
+
+
+def test_codegen_to_an_unwritable_out_path_is_a_one_line_failure(env, blocker):
+    """The same for the cache folder of codegen (exit 2, or 5 as a build failure)."""
+    result = rlplan(env, "codegen", "--structure", "1", "--out", blocker)
+    line = failure_line(result, result.returncode if result.returncode in (2, 5) else 2)
+    assert str(blocker) in line

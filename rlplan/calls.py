@@ -1,0 +1,78 @@
+"""Fast calls of CasADi functions from NumPy: the buffer interface and fixed-size column maps.
+
+An ordinary call converts every argument to a CasADi matrix and back (tens of microseconds);
+``Buffered`` binds preallocated column-major arrays to ``Function.buffer()`` once, so a call
+costs about a microsecond plus the function itself. ``map_columns`` evaluates a function over
+any number of columns through its generated fixed-size map (``<name>_chunk``), block by block.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+class Buffered:
+    """``f`` called through its buffer: dense inputs and outputs in preallocated arrays.
+
+    Inputs may be given with the function's shape, or as one column (or a scalar) that is
+    repeated across the columns. Returned outputs are copies with the function's shapes.
+    """
+
+    def __init__(self, f: ca.Function):
+        if any(f.nnz_in(i) != f.numel_in(i) for i in range(f.n_in())) or any(
+            f.nnz_out(j) != f.numel_out(j) for j in range(f.n_out())
+        ):
+            raise ValueError(f"{f.name()} has sparse inputs or outputs: call it the ordinary way")
+        self.f = f
+        self._buffer, self._trigger = f.buffer()
+        # an (rows, cols) column-major matrix is the C-order array of shape (cols, rows)
+        self._in = [np.zeros((f.size2_in(i), f.size1_in(i))) for i in range(f.n_in())]
+        self._out = [np.zeros((f.size2_out(j), f.size1_out(j))) for j in range(f.n_out())]
+        for i, x in enumerate(self._in):
+            self._buffer.set_arg(i, memoryview(x.reshape(-1)))
+        for j, x in enumerate(self._out):
+            self._buffer.set_res(j, memoryview(x.reshape(-1)))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for target, value in zip(self._in, args):
+            value = np.asarray(value, dtype=float)
+            target[...] = value.reshape(target.shape[1], -1).T if value.ndim == 2 else value.reshape(1, -1) if value.size > 1 else value
+        self._trigger()
+        return [x.T.copy() for x in self._out]
+
+
+def buffered(backend, name: str) -> Buffered:
+    """The backend's cached ``Buffered`` wrapper of function ``name``."""
+    cache = backend.calls
+    if name not in cache:
+        cache[name] = Buffered(backend[name])
+    return cache[name]
+
+
+def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
+    """``name`` evaluated column by column: each input is (rows, M) or one constant column.
+
+    Uses the generated map ``<name>_chunk`` over blocks of its width (the last block padded by
+    repeating its final column, the padding discarded). Outputs are (rows, M).
+    """
+    call = buffered(backend, f"{name}_chunk")
+    width = call.f.size2_in(0)
+    varying = [np.atleast_2d(np.asarray(x, dtype=float)) if np.ndim(x) == 2 else None for x in inputs]
+    M = next(x.shape[1] for x in varying if x is not None)
+    outs = [[] for _ in range(call.f.n_out())]
+    for start in range(0, M, width):
+        used = min(width, M - start)
+        args = []
+        for x, v in zip(inputs, varying):
+            if v is None:
+                args.append(np.asarray(x, dtype=float))
+            else:
+                block = v[:, start : start + used]
+                if used < width:
+                    block = np.hstack([block, np.repeat(block[:, -1:], width - used, axis=1)])
+                args.append(block)
+        for o, value in zip(outs, call(*args)):
+            per = value.shape[1] // width  # an output may have several columns per mapped column
+            o.append(value[:, : used * per])
+    return [np.hstack(o) for o in outs]
