@@ -88,11 +88,18 @@ def compiler_identity(cc: str) -> str | None:
 
 
 def find_compiler() -> str | None:
-    """The C compiler to use: $CC, else cc, else gcc; None when none runs."""
-    for cc in filter(None, (os.environ.get("CC"), "cc", "gcc")):
+    """The C compiler to use: $CC when set (and only it: a compiler the user named that does
+    not run is not silently replaced), else cc, else gcc; None when none runs."""
+    named = os.environ.get("CC")
+    for cc in [named] if named else ["cc", "gcc"]:
         if compiler_identity(cc):
             return cc
     return None
+
+
+def no_compiler_reason() -> str:
+    named = os.environ.get("CC")
+    return f"no C compiler: $CC={named!r} does not run" if named else "no C compiler found (tried cc, gcc)"
 
 
 def cache_key(functions: dict[str, ca.Function], cc: str) -> str:
@@ -126,6 +133,8 @@ def _load_folder(folder: Path, key: str, names: dict[str, str]) -> dict[str, ca.
     """The functions from a cache folder, or None when it is stale, corrupted or incomplete."""
     manifest = _read_manifest(folder)
     if not manifest or manifest.get("key") != key or manifest.get("casadi") != ca.__version__:
+        return None
+    if manifest.get("functions") != names:
         return None
     if not _library_intact(folder, manifest):
         return None
@@ -259,7 +268,7 @@ def _load_compiled(structure: tuple[int, ...], prefer: str, cache_dir: Path) -> 
     cc = find_compiler()
     try:
         if cc is None:
-            raise BuildError("no C compiler found (tried $CC, cc, gcc)")
+            raise BuildError(no_compiler_reason())
         folder, functions, key = build_library(structure, cache_dir, cc)
     except BuildError as exc:
         if prefer == COMPILED:
@@ -288,7 +297,7 @@ def generate(structure: tuple[int, ...], cache_dir: Path | None = None, force: b
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
     cc = find_compiler()
     if cc is None:
-        raise BuildError("no C compiler found (tried $CC, cc, gcc): code generation needs one")
+        raise BuildError(f"{no_compiler_reason()}: code generation needs one")
     started = time.perf_counter()
     functions = build_functions(tuple(structure))
     key = cache_key(functions, cc)

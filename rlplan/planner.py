@@ -86,9 +86,9 @@ class PlannerOptions:
     def __post_init__(self) -> None:
         for name in ("dt", "S_min", "S_relative", "tolerance"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ScenarioError(f"planner.{name}", f"must be a positive number, got {value!r}")
-        if not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 10):
+        if isinstance(self.max_refinements, bool) or not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 10):
             raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 10], got {self.max_refinements!r}")
 
 
@@ -215,6 +215,28 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, dura
     return _Run(t[:n_out], q, qdot, S, err, bad, reason)
 
 
+#: the most integration steps one segment may take (1e7 steps is about 20 minutes)
+MAX_STEPS = 10_000_000
+
+
+def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: PlannerOptions, field_name: str) -> None:
+    """Everything about a segment that can be checked before planning; ScenarioError naming the field."""
+    if spec.level not in MATRIX:
+        raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
+    if spec.level == "task" and any(count != kin.TASK_DIM for count in structure):
+        raise ScenarioError(f"{field_name}.level", f"task level needs {kin.TASK_DIM} joints per arm (J_g square); "
+                                                   f"this robot has {structure}: use level = \"joint\"")
+    if not (isinstance(spec.duration, (int, float)) and math.isfinite(spec.duration) and spec.duration > 0):
+        raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
+    steps = spec.duration / options.dt
+    if steps > MAX_STEPS:
+        raise ScenarioError(f"{field_name}.duration", f"{spec.duration:g} s at planner.dt = {options.dt:g} s is "
+                                                      f"{steps:.3g} steps, more than {MAX_STEPS:,}")
+    mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+    size = len(coordinate_names(spec.level, structure))
+    _profiles(spec, structure, np.zeros(size), np.zeros(size), field_name)
+
+
 def plan_segments(
     backend: Backend,
     p: np.ndarray,
@@ -241,11 +263,7 @@ def plan_segments(
     pieces, records, stop = [], [], None
     for s, spec in enumerate(segments):
         field_name = f"segments[{s}]"
-        if spec.level not in MATRIX or f"{spec.level}_rate" not in backend:
-            raise ScenarioError(f"{field_name}.level", f"{spec.level!r} is not available for this robot "
-                                                       f"(task level needs 3 joints per arm)")
-        if not (math.isfinite(spec.duration) and spec.duration > 0):
-            raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
+        validate_segment(spec, structure, options, field_name)
         mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
         x0, xdot0 = _coordinates(spec.level, backend, q, qdot, p)
         profiles = _profiles(spec, structure, x0, xdot0, field_name)

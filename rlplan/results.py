@@ -14,6 +14,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import asdict
 from pathlib import Path
 
@@ -60,11 +61,18 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
     """The arrays and header of a result file, verified; ResultFileError if anything is off."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            contents = {k: data[k] for k in data.files}
+        with open(path, "rb") as handle:
+            data = np.load(handle, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise ResultFileError(f"{path}: not an rlplan result (a single array, not an archive)")
+            with data:
+                contents = {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise ResultFileError(f"{path}: no such file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except ResultFileError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, zlib.error, RuntimeError, NotImplementedError) as exc:
+        # a damaged archive fails in the zip reader, the decompressor or the array parser
         raise ResultFileError(f"{path}: not a readable rlplan result ({type(exc).__name__}: {exc})") from None
     if "__header__" not in contents:
         raise ResultFileError(f"{path}: no rlplan header")
@@ -72,6 +80,8 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
         header = json.loads(contents.pop("__header__").tobytes().decode())
     except (ValueError, UnicodeDecodeError):
         raise ResultFileError(f"{path}: the header is corrupted") from None
+    if not isinstance(header, dict) or not isinstance(header.get("arrays", {}), dict):
+        raise ResultFileError(f"{path}: the header is corrupted (not a table of fields)")
     if header.get("format") != FORMAT or header.get("kind") != kind:
         raise ResultFileError(f"{path}: expected a {FORMAT} {kind!r} file, found {header.get('format')!r} {header.get('kind')!r}")
     expected = header.get("arrays", {})

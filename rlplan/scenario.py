@@ -25,7 +25,7 @@ import numpy as np
 from .coordinates import LEVELS
 from .errors import ScenarioError
 from .ik import BRANCHES, arm_ik
-from .planner import PlannerOptions, SegmentSpec, ViaPoint
+from .planner import PlannerOptions, SegmentSpec, ViaPoint, validate_segment
 from .robot import Arm, Base, Link, Robot
 
 BUILTIN = ("paper",)
@@ -39,7 +39,8 @@ def _check_keys(table, path: str, allowed: set[str], required: set[str] = frozen
         raise ScenarioError(path, f"must be a table, got {type(table).__name__}")
     for key in table:
         if key not in allowed:
-            raise ScenarioError(f"{path}.{key}" if path else key, f"unknown key; expected one of {', '.join(sorted(allowed))}")
+            shown = key if key else '""'
+            raise ScenarioError(f"{path}.{shown}" if path else shown, f"unknown key; expected one of {', '.join(sorted(allowed))}")
     for key in required:
         if key not in table:
             raise ScenarioError(f"{path}.{key}" if path else key, "is required")
@@ -49,9 +50,13 @@ def _check_keys(table, path: str, allowed: set[str], required: set[str] = frozen
 def _number(value, path: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(path, f"must be a number, got {value!r}")
-    if not math.isfinite(value):
+    try:
+        number = float(value)
+    except OverflowError:  # TOML integers have no size limit
+        raise ScenarioError(path, "is too large to be a number of this model") from None
+    if not math.isfinite(number):
         raise ScenarioError(path, f"must be finite, got {value!r}")
-    return float(value)
+    return number
 
 
 def _vector(value, path: str, length: int | None = None) -> tuple[float, ...]:
@@ -85,10 +90,13 @@ def _string(value, path: str, choices=None) -> str:
 
 
 def _wrapped(build, path: str):
-    """Run a dataclass constructor and put ``path`` in front of the field it complains about."""
+    """Run a dataclass constructor and put ``path`` in front of the field it complains about
+    (errors of the arguments, already named with their full path, pass unchanged)."""
     try:
         return build()
     except ScenarioError as exc:
+        if path and (exc.field == path or exc.field.startswith(f"{path}.") or exc.field.startswith(f"{path}[")):
+            raise
         raise exc.within(path) from None
 
 
@@ -359,7 +367,7 @@ def read_document(source: str | Path) -> tuple[dict, str]:
     else:
         path = Path(text_source)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ScenarioError("", f"cannot read scenario {path}: {exc.strerror or exc}") from None
         except UnicodeDecodeError:
@@ -369,6 +377,8 @@ def read_document(source: str | Path) -> tuple[dict, str]:
         return tomllib.loads(text), label
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{text_source} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError("", f"{text_source} is not valid TOML: nested too deeply") from None
 
 
 def split_reference(reference: str) -> tuple[str, str | None]:
@@ -415,12 +425,15 @@ def build_scenario(resolved: dict) -> Scenario:
     if not isinstance(t["segments"], list) or not t["segments"]:
         raise ScenarioError("segments", "must be a non-empty list of segments")
     segments = tuple(_segment(s, robot, obj, f"segments[{i}]") for i, s in enumerate(t["segments"]))
+    planner = _planner(t.get("planner", {}))
+    for i, segment in enumerate(segments):
+        validate_segment(segment, robot.structure, planner, f"segments[{i}]")
     return Scenario(
         name=_string(t.get("name", "scenario"), "name"),
         case=_string(t.get("case", ""), "case"),
         description=_string(t.get("description", ""), "description"),
         robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
-        planner=_planner(t.get("planner", {})), control=_control(t.get("control", {})),
+        planner=planner, control=_control(t.get("control", {})),
         resolved=resolved, hash=scenario_hash(resolved),
     )
 

@@ -552,14 +552,22 @@ def test_type_errors_inside_robot_parts_name_the_field_once(where, value, expect
     assert str(info.value).startswith(expected + ":")
 
 
-@pytest.mark.parametrize("text", ['"" = 1\n', '[robot]\n"" = 1\n'], ids=["top-level", "in-a-table"])
-def test_an_empty_key_is_refused_with_a_field(tmp_path, text):
-    """TOML allows the empty key ``""``; the refusal must still say which key it is."""
+@pytest.mark.parametrize("where", ["top-level", "in-a-table"])
+def test_an_empty_key_is_refused_with_a_field(tmp_path, where):
+    """TOML allows the empty key ``""``; the refusal must still say which key it is (a field,
+    and not one ending in a bare dot such as ``robot.base.``)."""
+    if where == "top-level":
+        text = '"" = 1\n' + PAPER_TEXT
+    else:
+        text = PAPER_TEXT.replace("[robot.base]\n", '[robot.base]\n"" = 1\n', 1)
     path = tmp_path / "empty-key.toml"
     path.write_text(text, encoding="utf-8")
     with pytest.raises(ScenarioError) as info:
-        load_scenario(path)
-    assert info.value.field and info.value.field not in ("robot.",), info.value
+        load_scenario(path, case="III-B")
+    field = info.value.field
+    assert field and not field.endswith("."), info.value
+    if where == "in-a-table":
+        assert field.startswith("robot.base"), info.value
 
 
 # ---------------------------------------------------------------- (c) impossible robots and tasks
