@@ -156,7 +156,7 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
     f["sim_rate"] = sim_rate
     f["sim_chunk"] = chunk(rk_step(DOPRI5, sim_rate, f"{tag}_sim_rk"), CHUNK_STEPS, f"{tag}_sim_chunk")
     # fixed-size maps for evaluating along a whole plan (rlplan.calls.map_columns)
-    for name in ("observe", "inverse_dynamics", "chain_points", "task_accel", "joint_accel"):
+    for name in ("observe", "inverse_dynamics", "chain_points", "task_rate", "joint_rate"):
         if name in f:
             f[f"{name}_chunk"] = f[name].map(f"{tag}_{name}_chunk", "serial", CHUNK_STEPS, [], [])
     return f

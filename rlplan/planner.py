@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -72,24 +72,26 @@ class SegmentSpec:
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """dt : output step (s); S_min : absolute threshold on S of the dependent block (eq 14);
+    """dt : output step (s); step : largest integration step (s), a whole number of output steps
+    (the output between steps is dense output, see ``_dense_output``); S_min : absolute threshold on S of the dependent block (eq 14);
     S_relative : threshold as a fraction of S at the segment start (the larger of the two
     applies: S's units and scale differ between robots and partitions); tolerance : largest accepted step error estimate (rad or m); max_refinements : how many times
     a segment's step may be halved to meet the tolerance."""
 
     dt: float = 0.01
+    step: float = 0.1
     S_min: float = 1e-6
     S_relative: float = 0.01
     tolerance: float = 1e-10
-    max_refinements: int = 4
+    max_refinements: int = 12
 
     def __post_init__(self) -> None:
-        for name in ("dt", "S_min", "S_relative", "tolerance"):
+        for name in ("dt", "step", "S_min", "S_relative", "tolerance"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ScenarioError(f"planner.{name}", f"must be a positive number, got {value!r}")
-        if isinstance(self.max_refinements, bool) or not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 10):
-            raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 10], got {self.max_refinements!r}")
+        if isinstance(self.max_refinements, bool) or not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 30):
+            raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 30], got {self.max_refinements!r}")
 
 
 def _coordinates(level: str, backend: Backend, q: np.ndarray, qdot: np.ndarray, p: np.ndarray):
@@ -168,23 +170,31 @@ class _Run:
     err: np.ndarray
     bad: int | None  # first index that failed, or None
     reason: str | None
+    threshold: float
 
 
 Progress = Callable[[float], None]
 
 
-def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, duration, steps, options,
-               progress: Progress | None = None) -> _Run:
+def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, t0, t1, steps, options,
+               threshold: float | None = None, progress: Progress | None = None) -> _Run:
+    """DOPRI5 from time t0 to t1 of the segment in ``steps`` equal steps (states after each).
+
+    ``threshold`` on S defaults to the larger of S_min and S_relative times S at t0. The run
+    ends early at the first step whose S falls to the threshold (singular) or whose error
+    estimate exceeds the tolerance (inaccurate); ``bad`` indexes that step's end point.
+    """
     size = len(mask)
-    h = duration / steps
-    t = h * np.arange(steps + 1)
+    h = (t1 - t0) / steps
+    t = t0 + h * np.arange(steps + 1)
     stage = DOPRI5.sample_times()
     w_stage = _inputs(profiles, xi_dot, size, (t[:-1, None] + h * stage[None, :]).ravel())
     W = w_stage.reshape(steps, len(stage) * 2 * size).T  # column j: step j's stage inputs, stage after stage
     C = np.concatenate([mask, p])
     rate, chunk = backend[f"{level}_rate"], buffered(backend, f"{level}_chunk")
     k1, S0 = rate(q0, _inputs(profiles, xi_dot, size, t[:1])[0], C)
-    threshold = max(options.S_min, options.S_relative * float(S0)) if np.isfinite(float(S0)) else options.S_min
+    if threshold is None:
+        threshold = max(options.S_min, options.S_relative * float(S0)) if np.isfinite(float(S0)) else options.S_min
     y, k = np.asarray(q0, float), np.asarray(k1).ravel()
     qs, qdots, Ss, errs = [y[:, None]], [k[:, None]], [np.array([float(S0)])], [np.array([0.0])]
     for start in range(0, steps, CHUNK_STEPS):
@@ -212,7 +222,37 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, dura
         bad, reason = bad_s, SINGULAR
     elif bad_e is not None:
         bad, reason = bad_e, INACCURATE
-    return _Run(t[:n_out], q, qdot, S, err, bad, reason)
+    return _Run(t[:n_out], q, qdot, S, err, bad, reason, threshold)
+
+
+def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration, steps, options, progress) -> _Run:
+    """The segment in ``steps`` equal steps, halving the step from wherever the error estimate
+    exceeds the tolerance, for what remains of the segment (up to ``max_refinements`` times).
+
+    Local refinement: the accepted steps are kept, so a segment that runs into a singularity
+    costs little more than one that does not, and the step shrinks as S falls until S crosses
+    its threshold. The points are the accepted step ends (unevenly spaced after a halving);
+    when the run stops early, the failing point comes last and ``bad`` indexes it.
+    """
+    arrays = {name: [] for name in ("t", "q", "qdot", "S", "err")}
+    t0, q, threshold, h = 0.0, np.asarray(q0, float), None, duration / steps
+    for refinement in range(options.max_refinements + 1):
+        n = max(1, math.ceil((duration - t0) / h - 1e-9))
+        report = None if progress is None else (lambda f, a=t0: progress((a + f * (duration - a)) / duration))
+        run = _integrate(backend, level, q, profiles, xi_dot, mask, p, t0, duration, n, options, threshold, report)
+        threshold = run.threshold
+        first = 1 if arrays["t"] else 0  # a continuation starts on the previous part's last point
+        retry = run.reason == INACCURATE and refinement < options.max_refinements
+        end = run.bad if retry else (len(run.t) if run.bad is None else run.bad + 1)
+        for name in arrays:
+            arrays[name].append(getattr(run, name)[first:end])
+        if not retry:
+            break
+        t0, q, h = float(run.t[run.bad - 1]), run.q[run.bad - 1], h / 2
+    t, S, err = (np.concatenate(arrays[k]) for k in ("t", "S", "err"))
+    q_all, qdot = np.vstack(arrays["q"]), np.vstack(arrays["qdot"])
+    bad = None if run.bad is None else len(t) - 1
+    return _Run(t, q_all, qdot, S, err, bad, run.reason, threshold)
 
 
 #: the most integration steps one segment may take (1e7 steps is about 20 minutes)
@@ -268,36 +308,82 @@ def plan_segments(
         x0, xdot0 = _coordinates(spec.level, backend, q, qdot, p)
         profiles = _profiles(spec, structure, x0, xdot0, field_name)
         base_steps = max(1, round(spec.duration / options.dt))
-        for refinement in range(options.max_refinements + 1):
-            factor = 2**refinement
-            report = None
-            if progress is not None:
-                total = sum(seg.duration for seg in segments)
-                report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
-            run = _integrate(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration, base_steps * factor,
-                             options, report)
-            if run.reason != INACCURATE or refinement == options.max_refinements:
-                break
+        per_step = max(1, min(base_steps, round(options.step / options.dt)))
+        report = None
+        if progress is not None:
+            total = sum(seg.duration for seg in segments)
+            report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
+        run = _integrate_adaptive(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration,
+                                  math.ceil(base_steps / per_step), options, report)
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1
-        # keep the output grid; the last valid fine point closes the plan when it stops early
-        index = np.arange(0, last + 1, factor)
-        if run.bad is not None and (len(index) == 0 or index[-1] != last) and last >= 0:
-            index = np.append(index, last)
-        if len(index):
-            t_rel = run.t[index]
-            size = len(mask)
-            qddot = map_columns(backend, f"{spec.level}_accel", run.q[index].T, _inputs(profiles, spec.xi_dot, size, t_rel).T,
-                                _inputs(profiles, spec.xi_dot, size, t_rel, derivative=True).T, np.concatenate([mask, p]))[0].T
-            pieces.append((s, t_rel + t_offset, run.q[index], run.qdot[index], run.S[index], run.err[index], qddot))
-        records.append(SegmentRecord(spec.level, tuple(spec.independent), t_offset, t_offset + (run.t[last] if last >= 0 else 0.0)))
+        piece, stop_here = _dense_output(backend, spec, profiles, mask, p, run, base_steps)
+        if stop_here is not None:  # the output grid found S below the threshold between steps
+            run = replace(run, bad=stop_here[0], reason=SINGULAR)
+        if piece is not None:
+            pieces.append((s, piece[0] + t_offset, *piece[1:]))
+        end_time = pieces[-1][1][-1] - t_offset if pieces and pieces[-1][0] == s else 0.0
+        records.append(SegmentRecord(spec.level, tuple(spec.independent), t_offset, t_offset + end_time))
         if run.bad is not None:
-            at = max(last, 0)
-            stop = Stop(run.reason, float(run.t[run.bad] + t_offset), run.q[at].copy(),
-                        float(run.S[run.bad]) if np.isfinite(run.S[run.bad]) else 0.0, MATRIX[spec.level], s)
+            if stop_here is not None:
+                stop = Stop(SINGULAR, float(stop_here[1] + t_offset), stop_here[2], stop_here[3], MATRIX[spec.level], s)
+            else:
+                at = max(last, 0)
+                stop = Stop(run.reason, float(run.t[run.bad] + t_offset), run.q[at].copy(),
+                            float(run.S[run.bad]) if np.isfinite(run.S[run.bad]) else 0.0, MATRIX[spec.level], s)
             break
-        q, qdot = run.q[-1], run.qdot[-1]
+        q, qdot = pieces[-1][2][-1], pieces[-1][3][-1]
         t_offset += spec.duration
     return _assemble(backend, p, pieces, tuple(records), stop, scenario_hash)
+
+
+def _hermite(t_nodes, y, ydot, t):
+    """Cubic Hermite interpolation of y (rows at t_nodes) with slopes ydot, at times t."""
+    k = np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, len(t_nodes) - 2)
+    h = (t_nodes[k + 1] - t_nodes[k])[:, None]
+    s = ((t - t_nodes[k])[:, None]) / h
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    return h00 * y[k] + h10 * h * ydot[k] + h01 * y[k + 1] + h11 * h * ydot[k + 1]
+
+
+def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
+    """The segment on its output grid, from the integration steps.
+
+    Configurations between steps come from the cubic Hermite interpolant of the steps' states
+    and rates (error h^4 |q^(4)| / 384, below 1e-11 rad at the default step on these slow
+    plans); the rates there are the planner's own rate function at those configurations, so
+    every output point is reactionless to rounding and S is checked on the output grid too;
+    accelerations are second-order differences of those rates. Returns (piece, stop) where
+    stop, if S fell below the threshold at an output point, is (step index, time, q, S).
+    """
+    last = run.bad - 1 if run.bad is not None else len(run.t) - 1
+    if last < 0:
+        return None, None
+    grid = spec.duration * np.arange(base_steps + 1) / base_steps
+    t_end = run.t[last]
+    t_out = grid[grid <= t_end + 1e-12 * spec.duration]
+    if t_out[-1] < t_end - 1e-12 * spec.duration:
+        t_out = np.append(t_out, t_end)
+    if last == 0:
+        t_out, q_out = run.t[:1], run.q[:1]
+    else:
+        q_out = _hermite(run.t[: last + 1], run.q[: last + 1], run.qdot[: last + 1], t_out)
+    size = len(mask)
+    qdot_out, S_out = (x.T for x in map_columns(backend, f"{spec.level}_rate", q_out.T,
+                                                 _inputs(profiles, spec.xi_dot, size, t_out).T, np.concatenate([mask, p])))
+    S_out = S_out.ravel()
+    step_of = np.clip(np.searchsorted(run.t, t_out, side="left"), 0, len(run.t) - 1)
+    err_out = run.err[step_of]
+    stop = None
+    below = np.flatnonzero(~np.isfinite(S_out) | (S_out <= run.threshold) | ~np.all(np.isfinite(qdot_out), axis=1))
+    if len(below):
+        cut = int(below[0])
+        stop = (int(step_of[cut]), float(t_out[cut]), q_out[max(cut - 1, 0)].copy(),
+                float(S_out[cut]) if np.isfinite(S_out[cut]) else 0.0)
+        if cut == 0:
+            return None, stop
+        t_out, q_out, qdot_out, S_out, err_out = t_out[:cut], q_out[:cut], qdot_out[:cut], S_out[:cut], err_out[:cut]
+    qddot_out = np.gradient(qdot_out, t_out, axis=0, edge_order=2) if len(t_out) > 2 else np.zeros_like(qdot_out)
+    return (t_out, q_out, qdot_out, S_out, err_out, qddot_out), stop
 
 
 def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
