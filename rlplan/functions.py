@@ -134,6 +134,16 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
         **{k: val for k, val in indices.items() if k in ("S_J_g", "S_J_g_arms")},
     }
     f["observe"] = _fn(f"{tag}_observe", {"q": q, "v": v, "p": p}, observed)
+    # a plan's output points: the planner's rate and every observed quantity in one function,
+    # so the shared work (H, J_g, Htilde) is done once per point
+    for level in ("task", "joint"):
+        if f"{level}_rate" not in f:
+            continue
+        rate = f[f"{level}_rate"]
+        qq, ww, CC = (ca.SX.sym(rate.name_in(i), rate.size_in(i)) for i in range(3))
+        qdot_, S_ = rate(qq, ww, CC)
+        seen = f["observe"].call({"q": qq, "v": qdot_, "p": CC[CC.shape[0] - p.shape[0] :]})
+        f[f"{level}_output"] = _fn(f"{tag}_{level}_output", {"q": qq, "w": ww, "C": CC}, {"qdot": qdot_, "S": S_, **seen})
     f["singularity"] = _fn(f"{tag}_singularity", {"q": q, "mask_task": mask_t, "mask_joint": mask_j, "p": p}, indices)
 
     # simulator: state [q; v]; input w = reference [q_d; qdot_d; qddot_d] (joints);
@@ -156,7 +166,7 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
     f["sim_rate"] = sim_rate
     f["sim_chunk"] = chunk(rk_step(DOPRI5, sim_rate, f"{tag}_sim_rk"), CHUNK_STEPS, f"{tag}_sim_chunk")
     # fixed-size maps for evaluating along a whole plan (rlplan.calls.map_columns)
-    for name in ("observe", "inverse_dynamics", "chain_points", "task_rate", "joint_rate"):
+    for name in ("observe", "inverse_dynamics", "chain_points", "task_output", "joint_output"):
         if name in f:
             f[f"{name}_chunk"] = f[name].map(f"{tag}_{name}_chunk", "serial", CHUNK_STEPS, [], [])
     return f

@@ -368,9 +368,10 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
     else:
         q_out = _hermite(run.t[: last + 1], run.q[: last + 1], run.qdot[: last + 1], t_out)
     size = len(mask)
-    qdot_out, S_out = (x.T for x in map_columns(backend, f"{spec.level}_rate", q_out.T,
-                                                 _inputs(profiles, spec.xi_dot, size, t_out).T, np.concatenate([mask, p])))
-    S_out = S_out.ravel()
+    names = backend[f"{spec.level}_output"].name_out()
+    seen = dict(zip(names, map_columns(backend, f"{spec.level}_output", q_out.T,
+                                       _inputs(profiles, spec.xi_dot, size, t_out).T, np.concatenate([mask, p]))))
+    qdot_out, S_out = seen.pop("qdot").T, seen.pop("S").ravel()
     step_of = np.clip(np.searchsorted(run.t, t_out, side="left"), 0, len(run.t) - 1)
     err_out = run.err[step_of]
     stop = None
@@ -382,8 +383,9 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
         if cut == 0:
             return None, stop
         t_out, q_out, qdot_out, S_out, err_out = t_out[:cut], q_out[:cut], qdot_out[:cut], S_out[:cut], err_out[:cut]
+        seen = {k: v[:, : cut * (v.shape[1] // len(step_of))] for k, v in seen.items()}
     qddot_out = np.gradient(qdot_out, t_out, axis=0, edge_order=2) if len(t_out) > 2 else np.zeros_like(qdot_out)
-    return (t_out, q_out, qdot_out, S_out, err_out, qddot_out), stop
+    return (t_out, q_out, qdot_out, S_out, err_out, qddot_out, seen), stop
 
 
 def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
@@ -396,7 +398,7 @@ def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
     err = np.concatenate([piece[5] for piece in pieces])
     qddot = np.vstack([piece[6] for piece in pieces])
     segment = np.concatenate([np.full(len(piece[1]), piece[0]) for piece in pieces])
-    out = dict(zip(backend["observe"].name_out(), map_columns(backend, "observe", q.T, qdot.T, p)))
+    out = {k: np.hstack([piece[7][k] for piece in pieces]) for k in pieces[0][7]}
     return Plan(
         t=t, q=q, qdot=qdot, qddot=qddot,
         x_h=out["x_h"].T, xdot_h=out["xdot_h"].T,

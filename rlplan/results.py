@@ -13,8 +13,6 @@ import io
 import json
 import os
 import tempfile
-import zipfile
-import zlib
 from dataclasses import asdict
 from pathlib import Path
 
@@ -71,8 +69,10 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
         raise ResultFileError(f"{path}: no such file") from None
     except ResultFileError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, zlib.error, RuntimeError, NotImplementedError) as exc:
-        # a damaged archive fails in the zip reader, the decompressor or the array parser
+    except Exception as exc:  # noqa: BLE001
+        # a damaged archive fails wherever the damage is read: the zip reader (BadZipFile,
+        # NotImplementedError), the decompressor (zlib.error), the .npy header parser
+        # (ValueError, SyntaxError, tokenize.TokenError) ...: each means the file is unusable
         raise ResultFileError(f"{path}: not a readable rlplan result ({type(exc).__name__}: {exc})") from None
     if "__header__" not in contents:
         raise ResultFileError(f"{path}: no rlplan header")

@@ -271,16 +271,18 @@ def test_plan_writes_where_out_says(plan_file):
 
 
 def test_plan_at_the_singularity_exits_3_naming_the_time(env, work):
-    """III-C stops at t = 62.1 s; the CLI writes the plan up to there (here at the default path)."""
+    """III-C stops at t = 62.1 +- 0.2 s (the paper, issue 4); the CLI names the time and writes the
+    plan up to there (here at the default path)."""
     result = rlplan(env, "plan", "paper:III-C", cwd=work)
     line = failure_line(result, 3)
-    assert re.search(r"t = 62\.1\d* s", line), line
+    named = re.search(r"t = (\d+\.\d+) s", line)
+    assert named and float(named.group(1)) == pytest.approx(62.1, abs=0.2), line
     assert "singular" in line
     out = work / "results" / "paper_III-C-plan.npz"
     assert str(out.relative_to(work)) in line or str(out) in line
     plan = load_plan(out)
-    assert plan.status == "singular" and plan.t[-1] == pytest.approx(62.1, abs=0.01)
-    assert plan.stop.time == pytest.approx(62.1, abs=0.01)
+    assert plan.status == "singular" and plan.t[-1] == pytest.approx(62.1, abs=0.2)
+    assert plan.t[-1] < plan.stop.time == pytest.approx(62.1, abs=0.2)
 
 
 def test_set_makes_the_singular_case_plannable(env, work):
@@ -340,7 +342,7 @@ def test_reproduce_without_figures(long_runs, work):
     status = {r["case"]: r["status"] for r in rows}
     assert status == {"paper:III-B": "ok", "paper:III-C": "singular", "paper:IV-A": "ok", "paper:IV-B": "ok", "paper:IV-C": "ok"}
     iii_c = rows[1]
-    assert iii_c["duration_s"] == pytest.approx(62.1, abs=0.01)
+    assert iii_c["duration_s"] == pytest.approx(62.1, abs=0.2)
     for case in cases:
         assert load_plan(out / f"{case}-plan.npz").status == status[f"paper:{case}"]
 
