@@ -24,8 +24,11 @@ error control, exactly reactionless, and checked on its fine grid.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -48,7 +51,7 @@ TRANSLATIONS = ("x", "y")
 @dataclass(frozen=True)
 class OptimalOptions:
     """intervals : collocation intervals; final : seconds of the closing task-level segment
-    (a whole number of intervals); S_margin : S of the dependent block >= S_margin times its
+    (a whole number of intervals; None: one interval); S_margin : S of the dependent block >= S_margin times its
     start value; J_margin : S(J_gk) >= J_margin (m^2) on the final segment; clearance : m from
     the object for links (the last ``tip_exclusion`` m of each end-effector link are exempt, it
     grasps the object); objective : "energy" (int tau^T tau) or "kinetic"
@@ -56,7 +59,7 @@ class OptimalOptions:
     capture, weighted by ``orientation_weight``; max_time : IPOPT wall-time limit (s)."""
 
     intervals: int = 40
-    final: float = 3.0
+    final: float | None = None
     S_margin: float = 0.2
     J_margin: float = 0.05
     clearance: float = 0.05
@@ -72,7 +75,9 @@ class OptimalOptions:
             raise ScenarioError("optimal.intervals", f"must be an integer >= 4, got {self.intervals!r}")
         if self.objective not in ("energy", "kinetic"):
             raise ScenarioError("optimal.objective", f"must be 'energy' or 'kinetic', got {self.objective!r}")
-        for name in ("final", "S_margin", "J_margin", "clearance", "tip_exclusion", "max_time", "tolerance"):
+        if self.final is not None and not (isinstance(self.final, (int, float)) and math.isfinite(self.final) and self.final > 0):
+            raise ScenarioError("optimal.final", f"must be a positive number of seconds, got {self.final!r}")
+        for name in ("S_margin", "J_margin", "clearance", "tip_exclusion", "max_time", "tolerance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ScenarioError(f"optimal.{name}", f"must be a non-negative number, got {value!r}")
@@ -239,7 +244,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     T = scenario.duration
     N = options.intervals
     h = T / N
-    final_intervals = int(round(options.final / h))
+    final_intervals = 1 if options.final is None else int(round(options.final / h))
     if not 1 <= final_intervals < N:
         raise ScenarioError("optimal.final", f"must be between one interval ({h:g} s) and the duration ({T:g} s)")
     obj = scenario.object
@@ -302,10 +307,13 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                  "tol": options.tolerance, "max_iter": 1000, "linear_solver": "mumps", "sb": "yes"})
     setup_seconds = time.perf_counter() - setup_started
     started = time.perf_counter()
-    try:
-        value, success = opti.solve().value, True
-    except RuntimeError:
-        value, success = opti.debug.value, False
+    with _interrupts_recorded() as interrupted:
+        try:
+            value, success = opti.solve().value, True
+        except RuntimeError:
+            value, success = opti.debug.value, False
+    if interrupted:  # CasADi turns Ctrl-C inside IPOPT into a failed solve: hand it back to the caller
+        raise KeyboardInterrupt
     solve_seconds = time.perf_counter() - started
     stats = opti.stats()
     status = stats.get("return_status", "unknown")
@@ -330,6 +338,27 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                          plan_energy(backend, p, plan) if plan.ok else float("nan"), n_iter, solve_seconds, setup_seconds,
                          violation, binding, N, warm_label, float(plan.S.min()),
                          float(plan.S_J_g_arms[final_rows].min()), float(plan.S_J_g_arms.min()), float(c.object.min()))
+
+
+@contextlib.contextmanager
+def _interrupts_recorded():
+    """Record SIGINT during the block (and still interrupt it): yields a list that is non-empty
+    after an interrupt. Only the main thread can install signal handlers; elsewhere it records nothing."""
+    seen: list[bool] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame):
+        seen.append(True)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _binding(value, margins, node_names, window, window_names, defects, mids, end_position, target, end_velocity,

@@ -11,37 +11,36 @@ import numpy as np
 from rlplan.robot import Robot
 
 
-def bodies(robot: Robot, q: np.ndarray):
-    """[(mass, inertia, CoM (2,), angle)] for the base and every link; q may be complex."""
+def _links(robot: Robot, q: np.ndarray):
+    """Per arm, per link: (arm index, link, joint point, absolute angle, tip point); q may be complex."""
     xb, yb, th = q[0], q[1], q[2]
     R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    out = [(robot.base.mass, robot.base.inertia, np.array([xb, yb]), th)]
     i = 3
-    for arm in robot.arms:
+    for k, arm in enumerate(robot.arms):
         point = np.array([xb, yb]) + R @ np.asarray(arm.mount)
         angle = th + arm.mount_angle
         for link in arm.links:
             angle = angle + q[i]
             i += 1
-            u = np.array([np.cos(angle), np.sin(angle)])
-            out.append((link.mass, link.inertia, point + link.com * u, angle))
-            point = point + link.length * u
+            tip = point + link.length * np.array([np.cos(angle), np.sin(angle)])
+            yield k, link, point, angle, tip
+            point = tip
+
+
+def bodies(robot: Robot, q: np.ndarray):
+    """[(mass, inertia, CoM (2,), angle)] for the base and every link; q may be complex."""
+    out = [(robot.base.mass, robot.base.inertia, np.array([q[0], q[1]]), q[2])]
+    for _, link, point, angle, _ in _links(robot, q):
+        out.append((link.mass, link.inertia, point + link.com * np.array([np.cos(angle), np.sin(angle)]), angle))
     return out
 
 
 def ee_poses(robot: Robot, q: np.ndarray) -> np.ndarray:
-    xb, yb, th = q[0], q[1], q[2]
-    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    out, i = [], 3
-    for arm in robot.arms:
-        point = np.array([xb, yb]) + R @ np.asarray(arm.mount)
-        angle = th + arm.mount_angle
-        for link in arm.links:
-            angle = angle + q[i]
-            i += 1
-            point = point + link.length * np.array([np.cos(angle), np.sin(angle)])
-        out += [point[0], point[1], angle]
-    return np.array(out)
+    """Stacked (x, y, theta) of every arm's end-effector."""
+    last = {}
+    for k, _, _, angle, tip in _links(robot, q):
+        last[k] = [tip[0], tip[1], angle]
+    return np.array([value for k in sorted(last) for value in last[k]])
 
 
 def rates(robot: Robot, q: np.ndarray, v: np.ndarray):
