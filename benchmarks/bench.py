@@ -48,6 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+import rlplan.calls as rlplan_calls
+
 ROOT = Path(__file__).resolve().parent.parent
 try:
     import rlplan
@@ -639,17 +641,48 @@ class _Timed:
         return getattr(self._fn, name)
 
 
+#: the integration chunks (mapaccum of CHUNK_STEPS steps); other "_chunk" functions are column maps
+INTEGRATION_CHUNKS = ("task_chunk", "joint_chunk", "sim_chunk")
+
+
 def instrumented(backend: Backend) -> tuple[Backend, _Ledger]:
+    """A copy of ``backend`` whose calls are timed into a ledger: ordinary calls through timed
+    function wrappers, buffer-interface calls (``rlplan.calls.Buffered``, how the planner and the
+    simulator call chunks and column maps) through a timed ``__call__``."""
     ledger = _Ledger()
     functions = {}
+    roles = {}
     for role, f in backend.functions.items():
-        if role.endswith("_chunk"):
-            functions[role] = _Timed(f, role, ledger, CHUNK_STEPS)
-        elif role.endswith("_rate"):
-            functions[role] = _Timed(f, "single rate calls", ledger)
-        else:
-            functions[role] = _Timed(f, "other function calls", ledger)
-    return dataclasses.replace(backend, functions=functions), ledger
+        roles[f.name()] = role
+        bucket = role if role in INTEGRATION_CHUNKS else ("single rate calls" if role.endswith("_rate") else "other function calls")
+        functions[role] = _Timed(f, bucket, ledger, CHUNK_STEPS if role in INTEGRATION_CHUNKS else 0)
+    timed = dataclasses.replace(backend, functions=functions, calls={})
+    original = rlplan_calls.Buffered.__call__
+
+    def timed_call(self, *args):
+        t0 = time.perf_counter()
+        try:
+            return original(self, *args)
+        finally:
+            role = roles.get(self.f.name(), "other function calls")
+            if getattr(self, "_ledger", None) is ledger:
+                bucket = role if role in INTEGRATION_CHUNKS else "column maps (outputs, observations)"
+                ledger.add(bucket, time.perf_counter() - t0, CHUNK_STEPS if role in INTEGRATION_CHUNKS else 0)
+
+    class TimedBuffered(rlplan_calls.Buffered):
+        def __init__(self, f):
+            super().__init__(f._fn if isinstance(f, _Timed) else f)
+            self._ledger = ledger
+
+        __call__ = timed_call
+
+    class Calls(dict):
+        def __missing__(self, name):
+            self[name] = TimedBuffered(timed[name])
+            return self[name]
+
+    object.__setattr__(timed, "calls", Calls())
+    return timed, ledger
 
 
 def breakdown(ledger: _Ledger, total: float, c_step: dict[str, float]) -> dict:

@@ -45,9 +45,11 @@ class Buffered:
 def buffered(backend, name: str) -> Buffered:
     """The backend's cached ``Buffered`` wrapper of function ``name``."""
     cache = backend.calls
-    if name not in cache:
+    try:
+        return cache[name]  # a cache may build missing entries itself (the benchmarks' timed one does)
+    except KeyError:
         cache[name] = Buffered(backend[name])
-    return cache[name]
+        return cache[name]
 
 
 def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
