@@ -11,7 +11,7 @@ interpolant of the plan's (q, qdot, qddot), so it is smooth inside every step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -262,24 +262,49 @@ def _constants(options: SimulationOptions, n: int, p: np.ndarray) -> np.ndarray:
 
 
 def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: SimulationOptions = SimulationOptions(),
-                  progress=None) -> Simulation:
+                  progress=None, times: np.ndarray | None = None) -> Simulation:
     """Track ``plan`` with the chosen law, starting on the plan's first state.
 
-    ``progress``, if given, is called with the fraction of the current integration pass done.
+    The output is on the plan's time grid, or at ``times`` (s, increasing, within the plan):
+    those are added to the integration grid, the reference there taken from the plan's
+    quintic Hermite interpolant; the metrics always cover the whole run. ``progress``, if
+    given, is called with the fraction of the current integration pass done.
     """
     nb = kin.BASE_DOF
     n = plan.q.shape[1] - nb
-    t_nodes = plan.t
-    if len(t_nodes) < 2:
+    if len(plan.t) < 2:
         raise PlanError("the plan has fewer than two points: nothing to simulate")
-    phi, phi_dot, phi_ddot = plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:]
+    t_nodes, phi, phi_dot, phi_ddot = plan.t, plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:]
+    if times is not None:
+        t_nodes, phi, phi_dot, phi_ddot = _with_times(plan, np.asarray(times, dtype=float))
 
     def reference(interval, s):
         return np.hstack(hermite(t_nodes, phi, phi_dot, phi_ddot, interval, s))
 
     y0 = np.concatenate([plan.q[0], plan.qdot[0]])
     Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p), progress)
-    return _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
+    sim = _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
+    if times is None:
+        return sim
+    rows = np.searchsorted(t_nodes, times, side="left")
+    return replace(sim, **{k: getattr(sim, k)[rows] for k in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")})
+
+
+def _with_times(plan: Plan, times: np.ndarray):
+    """The plan's grid with ``times`` added, and the joint reference (angles, rates, accelerations) there."""
+    if times.ndim != 1 or len(times) == 0 or np.any(np.diff(times) <= 0) or times[0] < plan.t[0] or times[-1] > plan.t[-1]:
+        raise PlanError(f"times must increase and lie within the plan [{plan.t[0]:g}, {plan.t[-1]:g}] s")
+    nb = kin.BASE_DOF
+    extra = times[~np.isin(times, plan.t)]
+    interval = np.clip(np.searchsorted(plan.t, extra, side="right") - 1, 0, len(plan.t) - 2)
+    while np.any(plan.t[interval + 1] <= plan.t[interval]):  # never a zero-length (boundary) interval
+        interval = np.where(plan.t[interval + 1] <= plan.t[interval], interval + 1, interval)
+    s = (extra - plan.t[interval]) / (plan.t[interval + 1] - plan.t[interval])
+    values = hermite(plan.t, plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:], interval, s)
+    t_all = np.concatenate([plan.t, extra])
+    order = np.argsort(t_all, kind="stable")
+    stacked = [np.vstack([a[:, nb:], b]) for a, b in zip((plan.q, plan.qdot, plan.qddot), values)]
+    return (t_all[order], *(x[order] for x in stacked))
 
 
 def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: float = 0.01,

@@ -71,3 +71,19 @@ def test_segment_boundaries_with_a_velocity_jump_are_integrated_without_refining
     assert sim.metrics.max_step_error <= 1e-10
     assert sim.substeps <= 4
     assert sim.metrics.max_omega_base < 1e-3  # the notes: O(1e-4) for 40 s stages under PD
+
+
+def test_output_on_any_time_grid_matches_the_plan_grid_run(paper, paper_backend, III_B):
+    """Requested times are integrated through, not interpolated: at plan points they agree
+    with the plan-grid run, and the run's metrics are the same."""
+    p = paper.robot.parameters()
+    full = simulate_plan(paper_backend, p, III_B, SimulationOptions())
+    times = np.array([0.0, 0.005, 1.2345, 30.0, 59.999, 100.0, 120.0])
+    some = simulate_plan(paper_backend, p, III_B, SimulationOptions(), times=times)
+    np.testing.assert_array_equal(some.t, times)
+    for t in (0.0, 30.0, 100.0, 120.0):
+        i, j = int(np.flatnonzero(full.t == t)[0]), int(np.flatnonzero(some.t == t)[0])
+        np.testing.assert_allclose(some.q[j], full.q[i], atol=1e-9)
+    assert some.metrics.max_omega_base == pytest.approx(full.metrics.max_omega_base, rel=1e-3)
+    with pytest.raises(Exception, match="times must increase"):
+        simulate_plan(paper_backend, p, III_B, SimulationOptions(), times=np.array([5.0, 1.0]))
