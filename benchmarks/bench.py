@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 import rlplan.calls as rlplan_calls
+from rlplan.results import atomic_write_bytes
 
 ROOT = Path(__file__).resolve().parent.parent
 try:
@@ -950,48 +951,34 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
     return {"rows": [r]}
 
 
-def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:IV-B") -> dict:
-    """Section 4: ``rlplan.optimal.optimize`` when it is importable; otherwise "not available"."""
-    try:
-        from rlplan import optimal
-    except Exception as exc:  # noqa: BLE001 - ImportError, or a module being written that does not import yet
-        return {"status": "not available", "reason": f"rlplan.optimal does not import: {type(exc).__name__}: {exc}"}
-    optimize = getattr(optimal, "optimize", None)
-    if optimize is None:
-        return {"status": "not available", "reason": "rlplan.optimal has no optimize()"}
+def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
+    """Section 4: the optimal planner on the III-C case, cold (robot held at its start) and warm
+    (from strategy B), against the number of collocation intervals. Every run is reported
+    with its IPOPT status, iterations and times, converged or not."""
+    from rlplan import optimal
+
     scenario = load_scenario(scenario_name)
-    kwargs = {}
-    params = inspect.signature(optimize).parameters
-    Options = getattr(optimal, "OptimalOptions", None)
-    if Options is not None and "options" in params and dataclasses.is_dataclass(Options):
-        names = {f.name for f in dataclasses.fields(Options)}
-        # the module's own defaults; quick: a short IPOPT wall-time limit, only to prove that it runs
-        wanted = {"max_time": 3.0} if cfg.quick else {"max_time": 60.0}
-        try:
-            kwargs["options"] = Options(**{k: v for k, v in wanted.items() if k in names})
-        except Exception as exc:  # noqa: BLE001
-            log(f"optimal: default options ({exc})")
-    warm_label = "none"
-    if "warm_start" in params and hasattr(optimal, "strategy_plan"):
-        try:
-            kwargs["warm_start"] = optimal.strategy_plan("B", scenario, compiled)
-            warm_label = "B"
-            if "warm_label" in params:
-                kwargs["warm_label"] = "B"
-        except Exception as exc:  # noqa: BLE001
-            log(f"optimal: no warm start ({exc})")
-    budget = dataclasses.replace(Config.make(cfg.quick), run_repeats=1 if cfg.quick else 3, run_budget_s=60.0, long_s=15.0)
-    log(f"optimal planner on {scenario_name} (warm start {warm_label}) ...")
-    try:
-        samples, result = time_runs(lambda: optimize(scenario, compiled, **kwargs), budget)
-    except Exception as exc:  # noqa: BLE001 - report, do not fail the other sections
-        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}".splitlines()[0]}
-    details = {k: getattr(result, k) for k in ("success", "status", "iterations", "solve_seconds", "setup_seconds",
-                                               "energy", "intervals") if hasattr(result, k)}
-    details = {k: (v if isinstance(v, (bool, int, float, str)) else str(v)) for k, v in details.items()}
-    r = row("optimal", f"optimize {scenario_name.split(':')[-1]} (IPOPT), warm start {warm_label}", compiled.kind, samples,
-            None, **details)
-    return {"status": "ok", "rows": [r]}
+    warm = optimal.strategy_plan("B", scenario, compiled)
+    grid = (10,) if cfg.quick else (10, 20, 40)
+    limit = 3.0 if cfg.quick else 30.0
+    rows = []
+    for intervals in grid:
+        for label, start in (("cold", None), ("warm B", warm)):
+            log(f"optimal planner on {scenario_name}, {intervals} intervals, {label} ...")
+            options = optimal.OptimalOptions(intervals=intervals, max_time=limit)
+            t0 = time.perf_counter()
+            try:
+                result = optimal.optimize(scenario, compiled, options, warm_start=start, warm_label=label)
+            except Exception as exc:  # noqa: BLE001 - report, do not fail the other sections
+                rows.append(row("optimal", f"optimize III-C, {intervals} intervals, {label}", compiled.kind,
+                                [time.perf_counter() - t0], None, status=f"failed: {type(exc).__name__}: {exc}".splitlines()[0]))
+                continue
+            seconds = time.perf_counter() - t0
+            rows.append(row("optimal", f"optimize III-C, {intervals} intervals, {label}", compiled.kind, [seconds], None,
+                            success=bool(result.success), status=result.status, iterations=int(result.iterations),
+                            solve_seconds=float(result.solve_seconds), setup_seconds=float(result.setup_seconds),
+                            energy=float(result.energy), intervals=intervals, time_limit_s=limit))
+    return {"status": "ok", "rows": rows}
 
 
 def _op_counts(f: ca.Function) -> dict:
@@ -1181,8 +1168,8 @@ def run(quick: bool = False, out_dir: Path | str | None = None, quiet: bool = Fa
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     text = json.dumps(result, indent=1, allow_nan=False)
     path = out_dir / f"bench-{stamp}.json"
-    path.write_text(text)
-    (out_dir / "latest.json").write_text(text)
+    atomic_write_bytes(path, text.encode())
+    atomic_write_bytes(out_dir / "latest.json", text.encode())
     result["json"] = str(path)
     if not quiet:
         print(table(result))
