@@ -33,7 +33,6 @@ import dataclasses
 import datetime as _dt
 import gc
 import hashlib
-import inspect
 import json
 import math
 import os

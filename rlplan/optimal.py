@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import signal
 import threading
 import time
@@ -56,7 +55,8 @@ class OptimalOptions:
     the object for links (the last ``tip_exclusion`` m of each end-effector link are exempt, it
     grasps the object); objective : "energy" (int tau^T tau) or "kinetic"
     (int phi_dot^T H_m phi_dot); orientation : optional {arm index: angle (rad)} wanted at
-    capture, weighted by ``orientation_weight``; max_time : IPOPT wall-time limit (s)."""
+    capture, weighted by ``orientation_weight``; max_time : IPOPT wall-time limit (s);
+    verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 40
     final: float | None = None
@@ -69,6 +69,7 @@ class OptimalOptions:
     orientation_weight: float = 1.0
     max_time: float = 60.0
     tolerance: float = 1e-8
+    verbose: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.intervals, int) and self.intervals >= 4):
@@ -301,9 +302,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             progress(i)
 
     opti.callback(callback)
-    jit = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}} if os.environ.get("RLPLAN_NLP_JIT") else {}
-    opti.solver("ipopt", {"expand": False, "print_time": False, **jit},
-                {"print_level": 5 if os.environ.get("RLPLAN_IPOPT_VERBOSE") else 0, "max_wall_time": options.max_time,
+    opti.solver("ipopt", {"expand": False, "print_time": False},
+                {"print_level": 5 if options.verbose else 0, "max_wall_time": options.max_time,
                  "tol": options.tolerance, "max_iter": 1000, "linear_solver": "mumps", "sb": "yes"})
     setup_seconds = time.perf_counter() - setup_started
     started = time.perf_counter()

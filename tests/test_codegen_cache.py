@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from rlplan import backend as backend_module
-from rlplan.backend import BackendWarning, build_library, find_compiler, generate, load_backend
+from rlplan.backend import build_library, find_compiler, generate, load_backend
 from rlplan.errors import BuildError
 from rlplan.functions import build_functions
 from rlplan.model import structure_tag

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ from hypothesis import strategies as st
 from conftest import robots
 from rlplan.backend import load_backend
 from rlplan.collision import clearances
-from rlplan.planner import PlannerOptions, SegmentSpec, ViaPoint, plan_segments
+from rlplan.planner import PlannerOptions, SegmentSpec, plan_segments
 from rlplan.profiles import PiecewiseQuintic, Knot, Quintic
 from rlplan.scenario import load_scenario
 
