@@ -60,15 +60,21 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
     """
     call = buffered(backend, f"{name}_chunk")
     width = call.f.size2_in(0)
-    varying = [np.atleast_2d(np.asarray(x, dtype=float)) if np.ndim(x) == 2 else None for x in inputs]
-    M = next(x.shape[1] for x in varying if x is not None)
+    columns = [np.shape(x)[1] for x in inputs if np.ndim(x) == 2]
+    if not columns:
+        raise ValueError(f"{name}: map_columns needs at least one input of shape (rows, M)")
+    M = max(columns)
+    # a 2-D input with one column is a constant when others vary; any other width is an error
+    if any(c not in (1, M) for c in columns):
+        raise ValueError(f"{name}: inputs have {sorted(set(columns))} columns; each must have {M} or 1")
+    varying = [np.asarray(x, dtype=float) if np.ndim(x) == 2 and np.shape(x)[1] == M else None for x in inputs]
     outs = [[] for _ in range(call.f.n_out())]
     for start in range(0, M, width):
         used = min(width, M - start)
         args = []
         for x, v in zip(inputs, varying):
             if v is None:
-                args.append(np.asarray(x, dtype=float))
+                args.append(np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) == 2 else np.asarray(x, dtype=float))
             else:
                 block = v[:, start : start + used]
                 if used < width:

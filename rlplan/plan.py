@@ -15,8 +15,9 @@ class Stop:
 
     reason : "singular" (S fell below the threshold) or "inaccurate" (the step error estimate
              exceeded the tolerance even at the finest step)
-    time : s; q : configuration at the last valid point; S : value of the index there;
-    matrix : which matrix ("Htilde_bh^d" or "Htilde_bm^d")
+    time : s, the first point that failed; S : the index there (below the threshold, or the
+    value where the error estimate failed); q : configuration at the last valid point, where
+    the plan ends; matrix : which matrix ("Htilde_bh^d" or "Htilde_bm^d")
     """
 
     reason: str

@@ -72,8 +72,9 @@ class SegmentSpec:
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """dt : output step (s); step : largest integration step (s), a whole number of output steps
-    (the output between steps is dense output, see ``_dense_output``); S_min : absolute threshold on S of the dependent block (eq 14);
+    """dt : output step (s; a segment uses duration / round(duration / dt), the nearest step that
+    divides it); step : integration step (s), rounded to a whole number of output steps, at
+    least one (the output between steps is dense output, see ``_dense_output``); S_min : absolute threshold on S of the dependent block (eq 14);
     S_relative : threshold as a fraction of S at the segment start (the larger of the two
     applies: S's units and scale differ between robots and partitions); tolerance : largest accepted step error estimate (rad or m); max_refinements : how many times
     a segment's step may be halved to meet the tolerance."""
@@ -225,7 +226,8 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, t0, 
     return _Run(t[:n_out], q, qdot, S, err, bad, reason, threshold)
 
 
-def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration, steps, options, progress) -> _Run:
+def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration, steps, options, progress,
+                        locate_step: float) -> _Run:
     """The segment in ``steps`` equal steps, halving the step from wherever the error estimate
     exceeds the tolerance, for what remains of the segment (up to ``max_refinements`` times).
 
@@ -242,7 +244,10 @@ def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration,
         run = _integrate(backend, level, q, profiles, xi_dot, mask, p, t0, duration, n, options, threshold, report)
         threshold = run.threshold
         first = 1 if arrays["t"] else 0  # a continuation starts on the previous part's last point
-        retry = run.reason == INACCURATE and refinement < options.max_refinements
+        # retry from the last good point with half the step: to meet the tolerance, or to place a
+        # singular stop to the output step rather than to the (coarser) integration step
+        locate = run.reason == SINGULAR and run.bad is not None and run.bad > 1 and h > locate_step * (1 + 1e-9)
+        retry = (run.reason == INACCURATE or locate) and refinement < options.max_refinements
         end = run.bad if retry else (len(run.t) if run.bad is None else run.bad + 1)
         for name in arrays:
             arrays[name].append(getattr(run, name)[first:end])
@@ -314,7 +319,7 @@ def plan_segments(
             total = sum(seg.duration for seg in segments)
             report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
         run = _integrate_adaptive(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration,
-                                  math.ceil(base_steps / per_step), options, report)
+                                  math.ceil(base_steps / per_step), options, report, spec.duration / base_steps)
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1
         piece, stop_here = _dense_output(backend, spec, profiles, mask, p, run, base_steps)
         if stop_here is not None:  # the output grid found S below the threshold between steps
@@ -384,7 +389,10 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
             return None, stop
         t_out, q_out, qdot_out, S_out, err_out = t_out[:cut], q_out[:cut], qdot_out[:cut], S_out[:cut], err_out[:cut]
         seen = {k: v[:, : cut * (v.shape[1] // len(step_of))] for k, v in seen.items()}
-    qddot_out = np.gradient(qdot_out, t_out, axis=0, edge_order=2) if len(t_out) > 2 else np.zeros_like(qdot_out)
+    if len(t_out) > 1:
+        qddot_out = np.gradient(qdot_out, t_out, axis=0, edge_order=2 if len(t_out) > 2 else 1)
+    else:
+        qddot_out = np.zeros_like(qdot_out)
     return (t_out, q_out, qdot_out, S_out, err_out, qddot_out, seen), stop
 
 

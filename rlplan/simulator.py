@@ -190,6 +190,7 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
     err = np.zeros(len(t_nodes))
     y, row = np.asarray(y0, float), 0
     Y[0] = y
+    last_tau = Tau[0]
     for stretch in _stretches(t_nodes):
         Y[row + 1 : stretch[0] + 1] = y
         counts = m[stretch]
@@ -208,6 +209,11 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
         Tau[stretch + 1] = Taus[ends]
         err[stretch + 1] = np.maximum.reduceat(Es[1:], ends - counts)
         y, row = Ys[-1], stretch[-1] + 1
+        last_tau = Taus[-1]
+    # rows after the last positive interval (the plan ends on a repeated time) keep the state
+    Y[row + 1 :] = y
+    if row + 1 < len(t_nodes):
+        Tau[row + 1 :] = last_tau if row > 0 else Tau[0]
     return Y, Tau, err
 
 
@@ -286,8 +292,22 @@ def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: Simulati
     sim = _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
     if times is None:
         return sim
-    rows = np.searchsorted(t_nodes, times, side="left")
+    node, gap = _nearest_node(t_nodes, times)
+    rows = np.where(gap <= _SNAP * (1 + np.abs(times)), node, np.searchsorted(t_nodes, times, side="left"))
     return replace(sim, **{k: getattr(sim, k)[rows] for k in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")})
+
+
+#: a requested time this close (relative) to a plan point is that point: an interval of 1e-16 s
+#: would amplify rounding through the reference's 1/h^2 and refine without end
+_SNAP = 1e-9
+
+
+def _nearest_node(t_nodes: np.ndarray, times: np.ndarray):
+    """Index of the plan point nearest to each time, and the distance to it."""
+    right = np.clip(np.searchsorted(t_nodes, times), 0, len(t_nodes) - 1)
+    left = np.clip(right - 1, 0, len(t_nodes) - 1)
+    pick = np.where(np.abs(t_nodes[left] - times) <= np.abs(t_nodes[right] - times), left, right)
+    return pick, np.abs(t_nodes[pick] - times)
 
 
 def _with_times(plan: Plan, times: np.ndarray):
@@ -295,7 +315,7 @@ def _with_times(plan: Plan, times: np.ndarray):
     if times.ndim != 1 or len(times) == 0 or np.any(np.diff(times) <= 0) or times[0] < plan.t[0] or times[-1] > plan.t[-1]:
         raise PlanError(f"times must increase and lie within the plan [{plan.t[0]:g}, {plan.t[-1]:g}] s")
     nb = kin.BASE_DOF
-    extra = times[~np.isin(times, plan.t)]
+    extra = times[_nearest_node(plan.t, times)[1] > _SNAP * (1 + np.abs(times))]
     interval = np.clip(np.searchsorted(plan.t, extra, side="right") - 1, 0, len(plan.t) - 2)
     while np.any(plan.t[interval + 1] <= plan.t[interval]):  # never a zero-length (boundary) interval
         interval = np.where(plan.t[interval + 1] <= plan.t[interval], interval + 1, interval)

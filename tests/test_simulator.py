@@ -87,3 +87,43 @@ def test_output_on_any_time_grid_matches_the_plan_grid_run(paper, paper_backend,
     assert some.metrics.max_omega_base == pytest.approx(full.metrics.max_omega_base, rel=1e-3)
     with pytest.raises(Exception, match="times must increase"):
         simulate_plan(paper_backend, p, III_B, SimulationOptions(), times=np.array([5.0, 1.0]))
+
+
+def test_a_plan_ending_on_a_repeated_time_carries_the_last_state(paper, paper_backend):
+    """A last segment that stops at its first steps ends the plan on a repeated time; the
+    simulation's final row is the state there, not uninitialised memory (review finding)."""
+    from dataclasses import replace as with_
+
+    from rlplan.planner import SegmentSpec
+    from rlplan.scenario import load_scenario
+
+    s = load_scenario("paper:III-C")
+    hold = SegmentSpec(s.segments[0].level, 1.0, s.segments[0].independent)
+    plan = plan_segments(paper_backend, s.robot.parameters(), s.q0, (hold, s.segments[0]),
+                         with_(s.planner, S_relative=1 - 1e-9))
+    assert plan.status == "singular" and plan.stop.segment == 1
+    sim = simulate_plan(paper_backend, s.robot.parameters(), plan, SimulationOptions())
+    last_positive = int(np.flatnonzero(np.diff(plan.t) > 0)[-1]) + 1
+    np.testing.assert_array_equal(sim.q[last_positive:], np.repeat(sim.q[last_positive : last_positive + 1], len(sim.t) - last_positive, 0))
+    np.testing.assert_allclose(sim.q[-1], plan.q[-1], atol=1e-6)
+
+
+def test_times_off_the_grid_by_rounding_are_the_grid_points(paper, paper_backend, III_B):
+    """np.arange's 0.30000000000000004 is the plan's 0.3: no 1e-16 s interval, no runaway refinement."""
+    p = paper.robot.parameters()
+    times = np.arange(0.0, 10.0001, 0.1)
+    some = simulate_plan(paper_backend, p, III_B, SimulationOptions(), times=times)
+    grid = simulate_plan(paper_backend, p, III_B, SimulationOptions())
+    assert some.substeps == grid.substeps and some.metrics.max_step_error <= 1e-10
+    rows = np.searchsorted(grid.t, np.round(times, 9))
+    np.testing.assert_allclose(some.q, grid.q[rows], atol=1e-12)
+
+
+def test_map_columns_refuses_inputs_of_different_widths(paper_backend, III_B, paper):
+    from rlplan.calls import map_columns
+
+    q, v = III_B.q.T, III_B.qdot.T
+    with pytest.raises(ValueError, match="columns"):
+        map_columns(paper_backend, "observe", q[:, :300], v[:, :200], paper.robot.parameters())
+    one = map_columns(paper_backend, "observe", q[:, :1], v[:, :300], paper.robot.parameters())
+    assert one[0].shape[1] == 300  # a one-column input is a constant beside a varying one
