@@ -414,6 +414,20 @@ def test_optimize_help(env):
         assert option in result.stdout
 
 
+def test_optimize_runs_and_a_failed_solve_exits_4_naming_the_binding_constraints(env, work):
+    """A real run: IPOPT within a 3 s limit on 10 intervals does not converge on III-C yet, and
+    the command says why in one line, writing no result file."""
+    out = work / "optimal.npz"
+    result = rlplan(env, "optimize", "paper:III-C", "--intervals", "10", "--max-time", "3", "--warm-start", "B",
+                    "--out", out)
+    if result.returncode == 0:  # converged: then the verified plan is written
+        assert out.is_file() and load_plan(out).ok
+        return
+    line = failure_line(result, 4)
+    assert "optimisation failed" in line and "binding constraints" in line
+    assert not out.exists()
+
+
 @pytest.fixture
 def blocker(work):
     """A regular file where an output folder would have to be."""
