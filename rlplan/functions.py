@@ -103,20 +103,11 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
         qdot = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
         return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
 
-    def acceleration_function(name, rate):
-        # qddot = d/dt qdot(q, w(t)) = dqdot/dq qdot + dqdot/dw wdot, one forward directional derivative
-        qq, ww, CC = (ca.SX.sym(rate.name_in(i), rate.size_in(i)) for i in range(3))
-        wdot = ca.SX.sym("wdot", ww.shape)
-        qdot = rate(qq, ww, CC)[0]
-        qddot = ca.jtimes(qdot, ca.vertcat(qq, ww), ca.vertcat(qdot, wdot))
-        return _fn(name, {"q": qq, "w": ww, "wdot": wdot, "C": CC}, {"qddot": qddot})
-
     planners = {"joint": rate_function(f"{tag}_joint_rate", ex.Htilde_bm, mask_j, n)}
     if ex.Htilde_bh is not None and N == n:
         planners["task"] = rate_function(f"{tag}_task_rate", ex.Htilde_bh, mask_t, N)
     for level, rate in planners.items():
         f[f"{level}_rate"] = rate
-        f[f"{level}_accel"] = acceleration_function(f"{tag}_{level}_accel", rate)
         f[f"{level}_chunk"] = chunk(rk_step(DOPRI5, rate, f"{tag}_{level}_rk"), CHUNK_STEPS, f"{tag}_{level}_chunk")
 
     # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)

@@ -293,6 +293,16 @@ def _build(document, case):
         return resolved, exc
 
 
+def load_file_within_budget(path, text: str, case):
+    """``text`` written to ``path`` and loaded: the Scenario, or the ScenarioError it raised."""
+    path.write_text(text, encoding="utf-8")
+    with time_budget():
+        try:
+            return load_scenario(path, case=case)
+        except ScenarioError as exc:
+            return exc
+
+
 @settings(max_examples=400)
 @given(mutated_documents())
 def test_mutated_paper_documents_build_or_name_the_field(tmp_path, mutation):
@@ -310,13 +320,7 @@ def test_mutated_paper_documents_build_or_name_the_field(tmp_path, mutation):
         text = to_toml(document)
     except TypeError:
         return
-    path = tmp_path / "mutated.toml"
-    path.write_text(text, encoding="utf-8")
-    with time_budget():
-        try:
-            loaded = load_scenario(path, case=case)
-        except ScenarioError as exc:
-            loaded = exc
+    loaded = load_file_within_budget(tmp_path / "mutated.toml", text, case)
     if isinstance(outcome, ScenarioError):
         assert isinstance(loaded, ScenarioError), f"the dict was refused ({outcome}) but the file was accepted"
         assert loaded.field == outcome.field, (loaded, outcome)
@@ -464,13 +468,7 @@ def test_edited_paper_files_build_or_name_the_field(tmp_path, edited):
 
     text, case = edited
     TRIED["edited paper.toml"] += 1
-    path = tmp_path / "edited.toml"
-    path.write_text(text, encoding="utf-8")
-    with time_budget():
-        try:
-            outcome = load_scenario(path, case=case)
-        except ScenarioError as exc:
-            outcome = exc
+    outcome = load_file_within_budget(tmp_path / "edited.toml", text, case)
     if isinstance(outcome, Scenario):
         check_scenario(outcome)
         return
