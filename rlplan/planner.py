@@ -119,11 +119,14 @@ def _profiles(spec: SegmentSpec, structure, x0, xdot0, field_name: str) -> dict[
             raise ScenarioError(f"{field_name}.via", f"via times must lie strictly inside (0, duration={spec.duration}) "
                                                      f"and increase; got {times[1:-1]}")
     for j, via in enumerate(spec.via):
-        for key in list(via.position) + list(via.velocity):
-            if key not in known:
-                coordinate_index(level, structure, key, f"{field_name}.via[{j}].{key}")
-                raise ScenarioError(f"{field_name}.via[{j}].{key}", "is not an independent coordinate of this segment")
-            if key in via.velocity and key not in via.position:
+        for table_name, table in (("position", via.position), ("velocity", via.velocity)):
+            for key in table:
+                if key not in known:
+                    where = f"{field_name}.via[{j}].{table_name}.{key}"
+                    coordinate_index(level, structure, key, where)
+                    raise ScenarioError(where, "is not an independent coordinate of this segment")
+        for key in via.velocity:
+            if key not in via.position:
                 raise ScenarioError(f"{field_name}.via[{j}].velocity.{key}", "a via velocity needs a via position")
     start_velocity = spec.start_velocity or {}
     profiles = {}

@@ -39,7 +39,9 @@ def _check_keys(table, path: str, allowed: set[str], required: set[str] = frozen
         raise ScenarioError(path, f"must be a table, got {type(table).__name__}")
     for key in table:
         if key not in allowed:
-            shown = key if key else '""'
+            # a key that is empty or holds spaces or control characters is shown quoted, as in TOML,
+            # so the message stays on one line and says exactly which key
+            shown = key if key and key.isprintable() and not any(c.isspace() for c in key) else json.dumps(key)
             raise ScenarioError(f"{path}.{shown}" if path else shown, f"unknown key; expected one of {', '.join(sorted(allowed))}")
     for key in required:
         if key not in table:
