@@ -951,15 +951,15 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
 
 
 def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
-    """Section 4: the optimal planner on the III-C case, cold (robot held at its start) and warm
+    """Section 4: the optimal planner on the III-C case, cold (``optimal.cold_start``) and warm
     (from strategy B), against the number of collocation intervals. Every run is reported
     with its IPOPT status, iterations and times, converged or not."""
     from rlplan import optimal
 
     scenario = load_scenario(scenario_name)
     warm = optimal.strategy_plan("B", scenario, compiled)
-    grid = (10,) if cfg.quick else (10, 20, 40)
-    limit = 3.0 if cfg.quick else 30.0
+    grid = (8,) if cfg.quick else (8, 12, 16)
+    limit = 3.0 if cfg.quick else 60.0
     rows = []
     for intervals in grid:
         for label, start in (("cold", None), ("warm B", warm)):

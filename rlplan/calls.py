@@ -68,7 +68,7 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
     if any(c not in (1, M) for c in columns):
         raise ValueError(f"{name}: inputs have {sorted(set(columns))} columns; each must have {M} or 1")
     varying = [np.asarray(x, dtype=float) if np.ndim(x) == 2 and np.shape(x)[1] == M else None for x in inputs]
-    outs = [[] for _ in range(call.f.n_out())]
+    outs = [np.empty((call.f.size1_out(j), M * (call.f.size2_out(j) // width))) for j in range(call.f.n_out())]
     for start in range(0, M, width):
         used = min(width, M - start)
         args = []
@@ -82,5 +82,5 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
                 args.append(block)
         for o, value in zip(outs, call(*args)):
             per = value.shape[1] // width  # an output may have several columns per mapped column
-            o.append(value[:, : used * per])
-    return [np.hstack(o) for o in outs]
+            o[:, start * per : (start + used) * per] = value[:, : used * per]
+    return outs

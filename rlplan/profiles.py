@@ -35,9 +35,10 @@ class Quintic:
         """(x, xdot, xddot) at times t (clipped to the interval)."""
         a, b, c, d = self.coefficients()
         s = np.clip((np.asarray(t, dtype=float) - self.t0) / self.T, 0.0, 1.0)
-        x = self.x_I + self.T * (a * s + b * s**3 + c * s**4 + d * s**5)
-        xdot = a + 3 * b * s**2 + 4 * c * s**3 + 5 * d * s**4
-        xddot = (6 * b * s + 12 * c * s**2 + 20 * d * s**3) / self.T
+        s2 = s * s  # Horner's form: a plan evaluates these at every output point
+        x = self.x_I + self.T * s * (a + s2 * (b + s * (c + s * d)))
+        xdot = a + s2 * (3 * b + s * (4 * c + s * (5 * d)))
+        xddot = s * (6 * b + s * (12 * c + s * (20 * d))) / self.T
         return x, xdot, xddot
 
 
@@ -80,12 +81,48 @@ class PiecewiseQuintic:
         return tuple(out)
 
 
-@dataclass(frozen=True)
-class PiecewiseQuadratic:
-    """Constant acceleration between knots (a C1 path): x_k, xdot_k at times t_k, xddot_k on [t_k, t_k+1).
+#: quintic Hermite basis: rows are the data [x_a, h xdot_a, h^2 xddot_a, x_b, h xdot_b, h^2 xddot_b],
+#: columns the powers s^0 .. s^5 of the position s in [0, 1] along an interval of length h
+HERMITE = np.array(
+    [
+        [1, 0, 0, -10, 15, -6],
+        [0, 1, 0, -6, 8, -3],
+        [0, 0, 0.5, -1.5, 1.5, -0.5],
+        [0, 0, 0, 10, -15, 6],
+        [0, 0, 0, -4, 7, -3],
+        [0, 0, 0, 0.5, -1, 0.5],
+    ]
+)
 
-    The optimal planner's joint trajectories; times are relative to the segment start.
+
+def hermite_weights(s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights (len(s), 6) of the six Hermite data at positions s for x, dx/ds and d2x/ds2."""
+    powers = np.arange(6)
+    s = np.asarray(s, dtype=float).reshape(-1, 1)
+    basis = s**powers
+    d_basis = np.where(powers > 0, powers * s ** np.maximum(powers - 1, 0), 0.0)
+    dd_basis = np.where(powers > 1, powers * (powers - 1) * s ** np.maximum(powers - 2, 0), 0.0)
+    return basis @ HERMITE.T, d_basis @ HERMITE.T, dd_basis @ HERMITE.T
+
+
+def hermite(t_nodes, values, rates, accels, interval, s):
+    """Quintic Hermite interpolation inside intervals: (x, xdot, xddot) per column.
+
+    ``interval[j]`` is the index of the interval [t_i, t_i+1] of sample j and ``s[j]`` in [0, 1]
+    its position there, so a segment boundary (a repeated time) never mixes two segments.
     """
+    i = np.asarray(interval)
+    h = (t_nodes[i + 1] - t_nodes[i])[:, None]
+    data = np.stack([values[i], h * rates[i], h**2 * accels[i], values[i + 1], h * rates[i + 1], h**2 * accels[i + 1]], axis=1)
+    w, dw, ddw = hermite_weights(s)
+    x = np.einsum("tk,tkn->tn", w, data)
+    return x, np.einsum("tk,tkn->tn", dw, data) / h, np.einsum("tk,tkn->tn", ddw, data) / h**2
+
+
+@dataclass(frozen=True)
+class QuinticSpline:
+    """A C2 path through knots with given position, velocity and acceleration (quintic Hermite
+    pieces; eq 16's via points with their accelerations). Times are relative to the segment start."""
 
     t: np.ndarray
     x: np.ndarray
@@ -93,8 +130,8 @@ class PiecewiseQuadratic:
     xddot: np.ndarray
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=float)
+        t = np.atleast_1d(np.asarray(t, dtype=float))
         k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2)
-        tau = t - self.t[k]
-        a = self.xddot[k]
-        return self.x[k] + self.xdot[k] * tau + 0.5 * a * tau**2, self.xdot[k] + a * tau, a
+        s = np.clip((t - self.t[k]) / (self.t[k + 1] - self.t[k]), 0.0, 1.0)
+        x, xdot, xddot = hermite(self.t, self.x[:, None], self.xdot[:, None], self.xddot[:, None], k, s)
+        return x[:, 0], xdot[:, 0], xddot[:, 0]

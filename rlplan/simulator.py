@@ -22,21 +22,9 @@ from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
 from .plan import Plan
+from .profiles import hermite
 
 LAWS = ("pd", "computed_torque", "none")
-
-# quintic Hermite basis: rows are [p0, h v0, h^2 a0, p1, h v1, h^2 a1], columns powers s^0..s^5
-_HERMITE = np.array(
-    [
-        [1, 0, 0, -10, 15, -6],
-        [0, 1, 0, -6, 8, -3],
-        [0, 0, 0.5, -1.5, 1.5, -0.5],
-        [0, 0, 0, 10, -15, 6],
-        [0, 0, 0, -4, 7, -3],
-        [0, 0, 0, 0.5, -1, 0.5],
-    ]
-)
-
 
 @dataclass(frozen=True)
 class SimulationOptions:
@@ -114,25 +102,6 @@ class Simulation:
     law: str
     backend: str
     metrics: Metrics
-
-
-def hermite(t_nodes, values, rates, accels, interval, s):
-    """Quintic Hermite interpolation inside plan intervals: (x, xdot, xddot) per column.
-
-    ``interval[j]`` is the index of the interval [t_i, t_i+1] of sample j and ``s[j]`` in [0, 1]
-    its position there, so a segment boundary (a repeated time) never mixes two segments.
-    """
-    i = np.asarray(interval)
-    h = (t_nodes[i + 1] - t_nodes[i])[:, None]
-    data = np.stack([values[i], h * rates[i], h**2 * accels[i], values[i + 1], h * rates[i + 1], h**2 * accels[i + 1]], axis=1)
-    coeff = np.einsum("kj,tkn->tjn", _HERMITE, data)  # power coefficients (samples, 6, n)
-    powers = np.arange(6)
-    s = np.asarray(s, dtype=float)[:, None]
-    basis = s ** powers
-    d_basis = np.where(powers > 0, powers * s ** np.maximum(powers - 1, 0), 0.0)
-    dd_basis = np.where(powers > 1, powers * (powers - 1) * s ** np.maximum(powers - 2, 0), 0.0)
-    x = np.einsum("tj,tjn->tn", basis, coeff)
-    return x, np.einsum("tj,tjn->tn", d_basis, coeff) / h, np.einsum("tj,tjn->tn", dd_basis, coeff) / h**2
 
 
 def _integrate(backend, y0, interval, s0, ds, lengths, reference, C, progress=None):
