@@ -952,17 +952,17 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
 
 def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
     """Section 4: the optimal planner on the III-C case, cold (``optimal.cold_start``) and warm
-    (from strategy B), against the number of collocation intervals. Every run is reported
+    (from strategy C), against the number of collocation intervals. Every run is reported
     with its IPOPT status, iterations and times, converged or not."""
     from rlplan import optimal
 
     scenario = load_scenario(scenario_name)
-    warm = optimal.strategy_plan("B", scenario, compiled)
-    grid = (8,) if cfg.quick else (8, 12, 16)
+    warm = optimal.strategy_plan("C", scenario, compiled)
+    grid = (12,) if cfg.quick else (8, 12, 16)
     limit = 3.0 if cfg.quick else 60.0
     rows = []
     for intervals in grid:
-        for label, start in (("cold", None), ("warm B", warm)):
+        for label, start in (("cold", None), ("warm C", warm)):
             log(f"optimal planner on {scenario_name}, {intervals} intervals, {label} ...")
             options = optimal.OptimalOptions(intervals=intervals, max_time=limit)
             t0 = time.perf_counter()

@@ -1,37 +1,43 @@
-"""The optimal reactionless planner: a direct-collocation NLP solved with IPOPT (section V's
-future work 1 and 2: a systematic choice of via points, and the minimum-energy path).
+"""The optimal reactionless planner: a multiple-shooting NLP solved with IPOPT. It answers
+section V's future work 1 and 2: a systematic choice of via points, and the minimum-energy path.
 
-The decisions are the paper's own: via points of the joints (eq 16 at joint level, eq 17) at
-the knots t_k = k T/N, each with position, velocity and acceleration, joined by quintic
-Hermite pieces (a C2 path). The motion starts at rest from the scenario's configuration.
+**Decisions.** They are the paper's joint-level parameterisation (eq 17). At every node
+t_k = k T/N: the joint angles φ_k and the independent joints' rates u_k. On each interval: the
+independent joints' accelerations a_k. That is a via point of every independent joint at
+every node, with its position, velocity and acceleration. The dependent joint (where
+|H̃_bm| is largest at the start) takes the rate of eq 17, φ̇_d = -(H̃_bm^d)^-1 H̃_bm^i u. So
+the motion is reactionless by construction at every instant, not only at collocation
+points. With the momentum zero the base attitude is constant and the system's centre of mass
+stays put, so the base position is an algebraic function of the joints: no base states.
 
-- **Reactionless.** H̃_bm φ̇ = 0 (eq 4) is an equality at three Gauss points in every interval
-  and at every knot. With the momentum zero and the base attitude therefore constant, the
-  system's centre of mass stays where it was, so the base position is an algebraic function
-  of the joints: no base states to integrate.
-- **Objective.** The energy ∫ τᵀτ dt, with τ from the free-floating inverse dynamics, by 3-point
-  Gauss quadrature on every interval. Alternatives: the kinetic-energy integral
-  ∫ φ̇ᵀ H_m φ̇ dt, and a wanted end-effector orientation at capture.
-- **Constraints.**
-  - the end-effectors at the grapple points at T, with the grapple points' velocity;
-  - S(H̃_bm^d) of the dependent joint (eq 14) above a margin;
-  - every link clear of the object and of the base;
-  - optionally, each arm's det J_gk (the dynamic singularity index) keeping its start sign
-    above a margin along the whole path;
-  - on the last ``final`` seconds, S(H̃_bh^d) and every S(J_gk) above margins.
+**Dynamics and objective.** Each interval is one RK4 step of (φ, u). The energy ∫ τᵀτ dt is
+integrated by the same step. τ comes from the free-floating inverse dynamics, with the
+dependent joint's acceleration chosen so that the base's angular acceleration is zero: it
+is the time derivative of the reactionless condition. Alternatives: the kinetic-energy
+integral ∫ φ̇ᵀ H_m φ̇ dt, and a wanted end-effector orientation at capture.
 
-  All of these are imposed at the Gauss points and the knots.
-- **Verified plan.** The solution is re-planned by the exact planners (``plan_segments``): a
-  joint-level segment (eq 17) on the optimised joint paths, then a task-level segment (eq 15)
-  that meets the grapple points at their velocity exactly. That plan is integrated with error
-  control and reactionless to rounding, and every margin is measured again on its fine grid.
-  The dependent joint and the base come from H̃_bm there, so the base never turns.
+**Constraints, at every node:**
+- S(H̃_bm^d) above a margin;
+- every link clear of the object and of the base;
+- optionally, each arm's det J_gk keeping its start sign above a margin;
+- the end-effectors at the grapple points at T, with the grapple points' velocity;
+- on the final ``final`` seconds, S(H̃_bh^d) and every S(J_gk) above margins.
+
+**Verified plan.** The solution is re-planned by the exact planners (``plan_segments``):
+- a joint-level segment (eq 17) with the independent joints on the NLP's piecewise-quadratic
+  paths;
+- then a task-level segment (eq 15) over the final window. There the end-effectors follow the
+  joint-level path, corrected by quintics that take up the integration error, so the grapple
+  points and their velocity are met exactly. The orientations follow the path through the
+  null-space term (ξ̇ = the path's twist).
+
+That plan is integrated with error control and is reactionless to rounding. Every margin is
+measured again on its fine grid.
 
 Only the robot's structure, N and the final window shape the NLP's graph. Everything else is
 an NLP parameter: the robot's parameters, the start, the object, the margins, the weights and
-the dependent joint. One expanded NLP therefore serves every scenario of that shape in a
-process. Generating its functions as C does not pay here: the exact Hessian of eight intervals
-is 118 MB of C.
+the dependent joint. One expanded NLP (SX, exact Hessian, MUMPS) therefore serves every
+scenario of that shape in a process.
 """
 
 from __future__ import annotations
@@ -53,30 +59,32 @@ from .calls import map_columns
 from .coordinates import coordinate_names, mask_of
 from .errors import ScenarioError
 from .ik import arm_ik
-from .model import base_rates
+from .model import base_rates, partitioned_rates
 from .plan import Plan
 from .planner import SegmentSpec, plan_segments
-from .profiles import Quintic, QuinticSpline, hermite_weights
+from .profiles import Quintic, QuinticSpline
 from .robot import n_parameters
 from .scenario import Scenario
 
 #: the independent coordinates of the closing task-level segment: both end-effectors' translations
 TRANSLATIONS = ("x", "y")
-#: 3-point Gauss-Legendre nodes and weights on [0, 1] (exact for degree-5 integrands)
-GAUSS = np.array([0.5 - math.sqrt(15) / 10, 0.5, 0.5 + math.sqrt(15) / 10])
-GAUSS_WEIGHTS = np.array([5 / 18, 8 / 18, 5 / 18])
-#: where in an interval the path constraints are imposed: the Gauss points and the closing knot
-CHECK_POINTS = np.append(GAUSS, 1.0)
-#: sample points along every link for the clearance constraints (fractions of its length)
-LINK_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: sample points along every link for the clearance constraints (fractions of its length): an
+#: eighth of a metre apart, a link cannot cut a corner of the base deeper than the margin
+LINK_FRACTIONS = tuple(np.linspace(0.0, 1.0, 9))
+#: points in the hand's last stretch, which may come within the margin of the object (it grasps
+#: it) but not into it
+TIP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
 @dataclass(frozen=True)
 class OptimalOptions:
-    """intervals : collocation intervals N (knots every T/N s); final : seconds of the closing
+    """intervals : shooting intervals N (nodes every T/N s); final : seconds of the closing
     task-level segment, a whole number of intervals (None: one interval); S_margin : S of the
     dependent joint's H̃_bm entry and of H̃_bh^d on the final segment >= S_margin times their
-    start values; J_margin : |det J_gk| >= J_margin (m^2) on the final segment; J_margin_path :
+    start values; J_margin : |det J_gk| >= J_margin (m^2) on the final segment's nodes and
+    middles; keep_J_sign : also no sign change of det J_gk between them (no dynamic singularity
+    crossed inside the final segment; on III-C the minimum-energy path crosses one there, and
+    IPOPT does not converge within a minute with it); J_margin_path :
     det J_gk keeps its start sign with |det J_gk| >= J_margin_path along the whole path (None:
     not imposed); clearance : m between links and the object and the base (the last
     ``tip_exclusion`` m of each end-effector link are exempt from the object: it grasps it);
@@ -84,11 +92,12 @@ class OptimalOptions:
     angle (rad)} wanted at capture, weighted by ``orientation_weight``; max_time : IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
-    intervals: int = 8
+    intervals: int = 12
     final: float | None = None
     S_margin: float = 0.2
     J_margin: float = 0.05
     J_margin_path: float | None = None
+    keep_J_sign: bool = False
     clearance: float = 0.05
     tip_exclusion: float = 0.1
     objective: str = "energy"
@@ -136,7 +145,8 @@ class OptimalResult:
     """What the optimiser found and how.
 
     plan : the verified plan (re-planned on the fine grid), None on failure; node_times (N+1,);
-    knots : (N+1, 3, n) joint positions, velocities and accelerations at the knots; dependent :
+    phi, phi_dot : (N+1, n) joint angles and rates at the nodes; phi_ddot : (N, n) the joint
+    accelerations on each interval (the dependent joint's at its start); dependent :
     the joint taken from H̃_bm; energy : of the verified plan (N^2 m^2 s); cost : the NLP's
     objective; IPOPT's status, iterations, times and final constraint violation; binding : the
     violated constraint groups when it failed; margins measured on the verified plan.
@@ -146,7 +156,9 @@ class OptimalResult:
     status: str
     plan: Plan | None
     node_times: np.ndarray
-    knots: np.ndarray
+    phi: np.ndarray
+    phi_dot: np.ndarray
+    phi_ddot: np.ndarray
     dependent: str
     cost: float
     energy: float
@@ -185,9 +197,9 @@ def _layout(structure: tuple[int, ...]) -> tuple[tuple[str, int], ...]:
     """The NLP parameter vector's parts, in order."""
     k, n = len(structure), sum(structure)
     return (("p", n_parameters(structure)), ("theta_b", 1), ("com", 2), ("h", 1), ("select", n), ("center", 2),
-            ("keep_out", 1), ("tip", 1), ("half", 2), ("sign_J", k), ("react_scale", 1), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1),
+            ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1),
             ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
-            ("select_task", kin.TASK_DIM * k))
+            ("select_task", kin.TASK_DIM * k), ("mask", n))
 
 
 def _unpack(P, structure) -> dict:
@@ -208,29 +220,33 @@ def _configuration(phi, P: dict, structure):
 
 
 def _link_samples(q, p, structure, tip_exclusion):
-    """Points along every link at LINK_FRACTIONS; the last link of an arm stops tip_exclusion short."""
+    """Points along every link at LINK_FRACTIONS, the last link of an arm stopping
+    ``tip_exclusion`` short of its tip; and points inside that tip stretch (TIP_FRACTIONS of it)."""
     points = kin.chain_points(q, p, structure)
-    out, column = [], 0
+    out, tips, column = [], [], 0
     for n in structure:
         for i in range(n):
             a, b = points[:, column + i], points[:, column + i + 1]
-            last = i == n - 1
-            for f in LINK_FRACTIONS:
-                frac = f * (1 - tip_exclusion / ca.norm_2(b - a)) if last else f
-                out.append(a + frac * (b - a))
+            if i == n - 1:
+                along = tip_exclusion / ca.norm_2(b - a)
+                out += [a + f * (1 - along) * (b - a) for f in LINK_FRACTIONS]
+                tips += [b - f * along * (b - a) for f in TIP_FRACTIONS]
+            else:
+                out += [a + f * (b - a) for f in LINK_FRACTIONS]
         column += n + 1
-    return ca.horzcat(*out)
+    return ca.horzcat(*out), ca.horzcat(*tips)
 
 
 @dataclass(frozen=True)
 class _Transcription:
-    """The SX building blocks: a point's quantities, an interval's and the capture conditions."""
+    """The SX building blocks: the path's rates, an interval, node margins, the window, capture."""
 
+    rate: ca.Function
     interval: ca.Function
+    node: ca.Function
     window: ca.Function
     capture: ca.Function
-    ee_motion: ca.Function
-    path_names: tuple[str, ...]
+    node_names: tuple[str, ...]
     window_names: tuple[str, ...]
 
 
@@ -240,20 +256,32 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     nb, n, k = kin.BASE_DOF, sum(structure), len(structure)
     P_sym = ca.SX.sym("P", sum(size for _, size in _layout(structure)))
     P = _unpack(P_sym, structure)
-    phi, phi_dot, phi_ddot = (ca.SX.sym(s, n) for s in ("phi", "phi_dot", "phi_ddot"))
+    phi, u, a = ca.SX.sym("phi", n), ca.SX.sym("u", n), ca.SX.sym("a", n)
     q = _configuration(phi, P, structure)
+    Htilde_bm, Htilde_bh = symbolic["reaction_rows"](q, P["p"])
+    mask = P["mask"]
+    phi_dot, _ = partitioned_rates(Htilde_bm, mask, u, ca.SX.zeros(n))  # eq 17, xi = 0
     H = symbolic["inertia"](q, P["p"])[0]
     qdot = ca.vertcat(base_rates(H, phi_dot), phi_dot)
-    Htilde_bm, Htilde_bh = symbolic["reaction_rows"](q, P["p"])
-    tau, base_accel = symbolic["inverse_dynamics"](q, qdot, phi_ddot, P["p"])
+    # the dependent joint's acceleration z keeps the base's angular acceleration at zero: the
+    # base acceleration is affine in z, so one evaluation and one slope give it exactly
+    z = ca.SX.sym("z")
+    tau_z, base_accel = symbolic["inverse_dynamics"](q, qdot, mask * a + (1 - mask) * z, P["p"])
+    spin = base_accel[kin.LINEAR_DIM]
+    z_star = -ca.substitute(spin, z, 0) / ca.jacobian(spin, z)
+    phi_ddot = mask * a + (1 - mask) * z_star
+    tau = ca.substitute(tau_z, z, z_star)
     density = P["w_energy"] * ca.sumsqr(tau) + P["w_kinetic"] * ca.bilin(H[nb:, nb:], phi_dot, phi_dot)
+    rate = ca.Function("rate", [phi, u, a, P_sym], [phi_dot, density, phi_ddot, tau], ["phi", "u", "a", "P"],
+                       ["phi_dot", "density", "phi_ddot", "tau"], {"cse": True})
 
-    # path margins: S(Htilde_bm^d)^2, object and base clearances, signed det J_gk
-    samples = _link_samples(q, P["p"], structure, P["tip"])
+    # node margins: S(Htilde_bm^d)^2 relative to the start, object and base clearances, signed det J_gk
+    samples, tips = _link_samples(q, P["p"], structure, P["tip"])
     # distances (m), not their squares, and a p-norm box below: constraints of order one
-    object_clear = (ca.sqrt(ca.sum1((samples - P["center"]) ** 2)) - P["keep_out"]).T
+    object_clear = ca.vertcat((ca.sqrt(ca.sum1((samples - P["center"]) ** 2)) - P["keep_out"]).T,
+                              (ca.sqrt(ca.sum1((tips - P["center"]) ** 2)) - P["radius"]).T)
     c, s = ca.cos(q[2]), ca.sin(q[2])
-    rel = samples - q[0:2]
+    rel = ca.horzcat(samples, tips) - q[0:2]  # the hand's last stretch must keep off the base too
     # outside the inflated base: its 8-norm (|x/a|^8 + |y/b|^8)^(1/8) >= 1 is smooth, unlike the
     # box distance; an arm's first sample is its mount, on the base by definition
     bx, by = c * rel[0, :] + s * rel[1, :], -s * rel[0, :] + c * rel[1, :]
@@ -262,67 +290,56 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     for count in structure:
         keep += [column + j for j in range(per_link * count) if j != 0]
         column += per_link * count
+    keep += list(range(column, column + tips.shape[1]))
     J_g = symbolic["jacobians"](q, P["p"])[2]
-    blocks, column = [], 0
-    for a, count in enumerate(structure):
-        blocks.append(kin_block_det(J_g, a, column, count))
+    dets, column = [], 0
+    for arm, count in enumerate(structure):
+        dets.append(arm_block_det(J_g, arm, column, count))
         column += count
-    dets = ca.vertcat(*blocks)
+    dets = ca.vertcat(*dets)
     margins = ca.vertcat(ca.dot(P["select"], Htilde_bm.T) ** 2, object_clear, outside[keep], P["sign_J"] * dets)
-    path_names = (("S(Htilde_bm^d) margin",) + ("object clearance",) * object_clear.numel()
-                  + ("base clearance",) * len(keep) + tuple(f"S(J_g{a + 1}) margin" for a in range(k)))
-    # the reactionless condition and its time derivative: tau depends on phi_ddot, and without
-    # d/dt (Htilde_bm phi_dot) = 0 the quadrature would price accelerations that no reactionless
-    # path has (8 intervals then "found" a tenth of the true energy). The derivative is the base's
-    # angular acceleration, which the inverse dynamics computes anyway (no derivative of Htilde_bm)
-    residual = ca.vertcat(P["react_scale"] * Htilde_bm @ phi_dot, P["h"] ** 2 * base_accel[kin.LINEAR_DIM:])
-    point = ca.Function("point", [phi, phi_dot, phi_ddot, P_sym], [residual, density, margins], {"cse": True})
+    node_names = (("S(Htilde_bm^d) margin",) + ("object clearance",) * object_clear.numel()
+                  + ("base clearance",) * len(keep) + tuple(f"S(J_g{arm + 1}) margin" for arm in range(k)))
+    node = ca.Function("node", [phi, P_sym], [margins], {"cse": True})
 
     # the closing task-level window: S(Htilde_bh^d)^2 of the dependent task coordinates, det(J_gk)^2
     A_d = Htilde_bh * (1 - P["select_task"].T)
-    window_point = ca.Function("window_point", [phi, P_sym], [ca.vertcat(ca.sumsqr(A_d) * P["S_task_scale"], dets**2)], {"cse": True})
-    window_names = ("S(Htilde_bh^d) margin (final segment)",) + tuple(f"S(J_g{a + 1}) margin (final segment)" for a in range(k))
+    window = ca.Function("window", [phi, P_sym], [ca.vertcat(ca.sumsqr(A_d) * P["S_task_scale"], dets)], {"cse": True})
+    window_names = (("S(Htilde_bh^d) margin (final segment)",) + tuple(f"S(J_g{arm + 1}) margin (final segment)" for arm in range(k))
+                    + tuple(f"det J_g{arm + 1} keeps its sign (final segment)" for arm in range(k)))
 
-    # an interval between knots a and b: knot data [phi; h phi_dot; h^2 phi_ddot]
-    xa, xb = ca.SX.sym("x_a", 3 * n), ca.SX.sym("x_b", 3 * n)
-    h = P["h"]
-    data = [xa[:n], xa[n : 2 * n], xa[2 * n :], xb[:n], xb[n : 2 * n], xb[2 * n :]]
-    w, dw, ddw = hermite_weights(CHECK_POINTS)
-    equalities, inequalities, window_rows, cost = [], [], [], 0
-    for j in range(len(CHECK_POINTS)):
-        x = sum(float(w[j, i]) * data[i] for i in range(6))
-        v = sum(float(dw[j, i]) * data[i] for i in range(6)) / h
-        acc = sum(float(ddw[j, i]) * data[i] for i in range(6)) / h**2
-        residual, e, m = point(x, v, acc, P_sym)
-        equalities.append(h * residual)
-        inequalities.append(m)
-        window_rows.append(window_point(x, P_sym))
-        if j < len(GAUSS):
-            cost += h * float(GAUSS_WEIGHTS[j]) * e
-    interval = ca.Function("interval", [xa, xb, P_sym], [ca.vertcat(*equalities), P["scale"] * cost, ca.vertcat(*inequalities)],
-                           ["x_a", "x_b", "P"], ["reactionless", "cost", "margins"], {"cse": True})
-    window = ca.Function("window", [xa, xb, P_sym], [ca.vertcat(*window_rows)], {"cse": True})
+    # an interval: one RK4 step of (phi, u) under the constant independent accelerations, the
+    # cost integrated by the same step
+    y, control, h = ca.SX.sym("y", 2 * n), ca.SX.sym("a", n), P["h"]
 
-    # capture: translations and their velocities at T; orientation wanted as a cost
-    xT = ca.SX.sym("x_T", 3 * n)
-    qT = _configuration(xT[:n], P, structure)
-    HT = symbolic["inertia"](qT, P["p"])[0]
-    phi_dot_T = xT[n : 2 * n] / h
-    qdot_T = ca.vertcat(base_rates(HT, phi_dot_T), phi_dot_T)
-    J_b, J_m = symbolic["jacobians"](qT, P["p"])[:2]
-    pose = symbolic["ee_pose"](qT, P["p"])
-    twist = ca.horzcat(J_b, J_m) @ qdot_T
-    rows = [kin.TASK_DIM * a + j for a in range(k) for j in range(len(TRANSLATIONS))]
-    angles = ca.vertcat(*[pose[kin.TASK_DIM * a + 2] for a in range(k)])
+    def f(state):
+        phi_dot_, density_, _, _ = rate(state[:n], state[n:], control, P_sym)
+        return ca.vertcat(phi_dot_, mask * control), density_
+
+    k1, e1 = f(y)
+    k2, e2 = f(y + h / 2 * k1)
+    k3, e3 = f(y + h / 2 * k2)
+    k4, e4 = f(y + h * k3)
+    y_next = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    cost = P["scale"] * h / 6 * (e1 + 2 * e2 + 2 * e3 + e4)
+    # the cubic Hermite midpoint of the joint path (fourth order): margins are imposed there too,
+    # so a link cannot sweep through the base or the object between nodes unseen
+    middle = (y[:n] + y_next[:n]) / 2 + h / 8 * (k1[:n] - f(y_next)[0][:n])
+    interval = ca.Function("interval", [y, control, P_sym], [y_next, cost, middle], ["y", "a", "P"],
+                           ["y_next", "cost", "phi_middle"], {"cse": True})
+
+    # capture: translations and their velocities at T; the orientation wanted as a cost
+    pose = symbolic["ee_pose"](q, P["p"])
+    twist = ca.horzcat(*symbolic["jacobians"](q, P["p"])[:2]) @ qdot
+    rows = [kin.TASK_DIM * arm + j for arm in range(k) for j in range(len(TRANSLATIONS))]
+    angles = ca.vertcat(*[pose[kin.TASK_DIM * arm + 2] for arm in range(k)])
     orientation = ca.sum1(P["theta_weight"] * (angles - P["theta_wanted"]) ** 2)
-    capture = ca.Function("capture", [xT, P_sym], [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation],
-                          {"cse": True})
-    twist_of_path = ca.horzcat(*symbolic["jacobians"](q, P["p"])[:2]) @ qdot
-    ee_motion = ca.Function("ee_motion", [phi, phi_dot, P_sym], [symbolic["ee_pose"](q, P["p"])[rows], twist_of_path[rows]], {"cse": True})
-    return _Transcription(interval, window, capture, ee_motion, path_names, window_names)
+    capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
+                          [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation], {"cse": True})
+    return _Transcription(rate, interval, node, window, capture, node_names, window_names)
 
 
-def kin_block_det(J_g, arm: int, column: int, count: int):
+def arm_block_det(J_g, arm: int, column: int, count: int):
     """det of arm ``arm``'s own block of J_g (its task rows, its joints): the sign tells the elbow branch."""
     rows = slice(kin.TASK_DIM * arm, kin.TASK_DIM * arm + kin.TASK_DIM)
     return ca.det(J_g[rows, column : column + count])
@@ -341,27 +358,36 @@ class _NLP:
 
 @lru_cache(maxsize=16)
 def _nlp(structure: tuple[int, ...], N: int, final_intervals: int) -> _NLP:
-    """The MX problem: knots as variables, interval functions mapped over the grid."""
+    """The MX problem: node states and interval controls as variables, the interval map."""
     t = _transcription(structure)
     n = sum(structure)
-    X = ca.MX.sym("X", 3 * n, N + 1)
+    Y = ca.MX.sym("Y", 2 * n, N + 1)
+    A = ca.MX.sym("A", n, N)
     P = ca.MX.sym("P", t.interval.size1_in(2))
-    equalities, cost, margins = t.interval.map(N, "serial")(X[:, :-1], X[:, 1:], P)
-    window = t.window.map(final_intervals, "serial")(X[:, N - final_intervals : -1], X[:, N - final_intervals + 1 :], P)
-    capture, orientation = t.capture(X[:, -1], P)
-    g = ca.vertcat(ca.vec(equalities), ca.vec(margins), ca.vec(window), capture)
-    sizes = {"reactionless": equalities.numel(), "margins": margins.numel(), "window": window.numel(), "capture": capture.numel()}
+    y_next, cost, middle = t.interval.map(N, "serial")(Y[:, :-1], A, P)
+    # per interval: the margins at its middle, then at its closing node
+    margins = t.node.map(2 * N, "serial")(ca.reshape(ca.vertcat(middle, Y[:n, 1:]), n, 2 * N), P)
+    # the final window at its opening node, then every interval's middle and closing node: S and
+    # |det J_gk| above their margins, and det J_gk without a sign change between neighbours
+    # (the task-level segment inverts J_g, so it must not pass through a dynamic singularity)
+    points = ca.horzcat(Y[:n, N - final_intervals], ca.reshape(ca.vertcat(middle[:, N - final_intervals :], Y[:n, N - final_intervals + 1 :]),
+                                                               n, 2 * final_intervals))
+    values = t.window.map(2 * final_intervals + 1, "serial")(points, P)
+    dets = values[1:, :]
+    window = ca.vertcat(values[0, :], dets**2, ca.horzcat(dets[:, :-1] * dets[:, 1:], ca.MX.zeros(dets.shape[0], 1)))
+    capture, orientation = t.capture(Y[:, -1], P)
+    parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
     rows, start = {}, 0
-    for name, size in sizes.items():
-        rows[name] = (start, start + size)
-        start += size
-    problem = {"x": ca.vec(X), "p": P, "f": ca.sum2(cost) + orientation, "g": g}
+    for name, part in parts.items():
+        rows[name] = (start, start + part.numel())
+        start += part.numel()
+    problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(cost) + orientation, "g": ca.vertcat(*parts.values())}
     return _NLP(problem, rows, structure, N, final_intervals)
 
 
 @lru_cache(maxsize=16)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool) -> ca.Function:
-    """IPOPT on the NLP expanded to SX (its Hessian in the CasADi virtual machine), kept per
+    """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     the expansion."""
     return ca.nlpsol("rlplan_nlp", "ipopt", nlp.problem, {"print_time": False, "expand": True, "ipopt": {
@@ -375,8 +401,8 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool) -> ca.F
 
 def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: float, reference: float,
                 Htilde0: np.ndarray, S_bh0: float) -> np.ndarray:
-    """The NLP parameter vector; S(Htilde_bm^d), S(Htilde_bh^d) and the reactionless rows are
-    scaled by their start values, so every margin is relative and every row of order one."""
+    """The NLP parameter vector; S(Htilde_bm^d) and S(Htilde_bh^d) are scaled by their start
+    values, so those margins are relative and every row is of order one."""
     structure = scenario.robot.structure
     symbolic = load_backend(structure, prefer="casadi")
     p, q0 = scenario.robot.parameters(), scenario.q0
@@ -398,14 +424,14 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
     mask_t = mask_of("task", structure, _independent(structure), "optimal")
     values = {
         "p": p, "theta_b": [q0[2]], "com": com, "h": [h], "select": np.eye(n)[dependent] / abs(Htilde0[dependent]),
-        "center": obj.center, "keep_out": [obj.radius + options.clearance], "tip": [options.tip_exclusion],
+        "center": obj.center, "keep_out": [obj.radius + options.clearance], "radius": [obj.radius], "tip": [options.tip_exclusion],
         "half": np.asarray(scenario.robot.base.size) / 2 + options.clearance, "sign_J": signs,
-        "react_scale": [1.0 / np.linalg.norm(Htilde0)], "S_task_scale": [1.0 / S_bh0**2],
+        "S_task_scale": [1.0 / S_bh0**2],
         "w_energy": [1.0 if options.objective == "energy" else 0.0], "w_kinetic": [1.0 if options.objective == "kinetic" else 0.0],
         "scale": [1.0 / max(reference, 1e-12)],
         "target": [obj.grapple[a][j] for a in range(k) for j in range(2)],
         "target_v": [obj.grapple_velocity(a)[j] for a in range(k) for j in range(2)],
-        "theta_wanted": wanted, "theta_weight": weight, "select_task": mask_t,
+        "theta_wanted": wanted, "theta_weight": weight, "select_task": mask_t, "mask": 1.0 - np.eye(n)[dependent],
     }
     return np.concatenate([np.asarray(values[name], dtype=float).ravel() for name, _ in _layout(structure)])
 
@@ -417,8 +443,8 @@ def _independent(structure) -> tuple[str, ...]:
 def cold_start(scenario: Scenario, times: np.ndarray) -> np.ndarray:
     """An initial guess without any plan: every joint on one quintic (eq 12) from the start to an
     IK pose at the grapple points (each hand pointing along its mount-to-grapple line, the
-    elbow on its start branch; the base held at its start pose), sampled at the knots as
-    (N+1, 3, n) positions, velocities and accelerations."""
+    elbow on its start branch; the base held at its start pose), sampled at
+    ``times`` as (len(times), 3, n) positions, velocities and accelerations."""
     q0, nb = scenario.q0, kin.BASE_DOF
     goal, column = [], 0
     for a, arm in enumerate(scenario.robot.arms):
@@ -441,21 +467,21 @@ def cold_start(scenario: Scenario, times: np.ndarray) -> np.ndarray:
 
 
 def _grasp_pose(arm, q0, grapple, mount, center, branch, fallback) -> np.ndarray:
-    """Joint angles with the hand at ``grapple`` pointing as near the object's centre as it can
-    reach (so the hand approaches from outside), turning toward the mount-to-grapple line."""
+    """Joint angles with the hand at ``grapple`` pointing along the mount-to-grapple line (the
+    arm's natural reach), or as near it as it reaches, turning toward the object's centre."""
     inward = math.atan2(center[1] - grapple[1], center[0] - grapple[0])
     along = math.atan2(grapple[1] - mount[1], grapple[0] - mount[0])
-    turn = math.remainder(along - inward, 2 * math.pi)
+    turn = math.remainder(inward - along, 2 * math.pi)
     for f in np.linspace(0.0, 1.0, 21):
         try:
-            return arm_ik(arm, tuple(q0[:3]), (*grapple, inward + f * turn), branch, "object.grapple")
+            return arm_ik(arm, tuple(q0[:3]), (*grapple, along + f * turn), branch, "object.grapple")
         except ScenarioError:
             continue
     return fallback  # out of reach from the start pose: leave that arm's guess still
 
 
 def warm_knots(plan: Plan, times: np.ndarray) -> np.ndarray:
-    """A plan's joint positions, velocities and accelerations at the knot times, (N+1, 3, n)."""
+    """A plan's joint positions, velocities and accelerations at ``times``, (len(times), 3, n)."""
     nb = kin.BASE_DOF
     return np.stack([np.stack([np.interp(times, plan.t, values[:, nb + i]) for i in range(values.shape[1] - nb)], axis=1)
                      for values in (plan.q, plan.qdot, plan.qddot)], axis=1)
@@ -466,7 +492,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     """Minimum-energy reactionless capture for ``scenario`` (its start, object and capture time).
 
     ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C) to seed the solver;
-    otherwise ``cold_start``. ``progress(iteration)`` is called by IPOPT.
+    otherwise ``cold_start``. ``progress(iteration)`` is called when IPOPT returns.
     """
     setup_started = time.perf_counter()
     if scenario.object is None:
@@ -496,39 +522,45 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     nlp = _nlp(structure, N, final_intervals)
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose))
     times = h * np.arange(N + 1)
-    knots = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
-    knots = knots * np.array([1.0, h, h * h])[None, :, None]  # to the scaled knot data
-    x0 = knots.reshape(N + 1, 3 * n).T  # columns are knots: [phi; h phi_dot; h^2 phi_ddot]
-    lbx, ubx = np.full_like(x0, -np.inf), np.full_like(x0, np.inf)
-    lbx[:, 0] = ubx[:, 0] = np.concatenate([q0[kin.BASE_DOF:], np.zeros(2 * n)])  # from rest
-    lbx[2 * n :, -1] = ubx[2 * n :, -1] = 0.0  # and arriving without acceleration, as eq 12
-    x0[:, 0], x0[2 * n :, -1] = lbx[:, 0], 0.0
-    lbg, ubg = _bounds(nlp, scenario, options)
+    guess = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
+    Y0 = np.vstack([guess[:, 0, :].T, guess[:, 1, :].T])
+    A0 = np.diff(Y0[n:], axis=1) / h
+    lbY, ubY = np.full_like(Y0, -np.inf), np.full_like(Y0, np.inf)
+    lbY[:, 0] = ubY[:, 0] = Y0[:, 0] = np.concatenate([q0[kin.BASE_DOF:], np.zeros(n)])  # from rest
+    lbA, ubA = np.full_like(A0, -np.inf), np.full_like(A0, np.inf)
+    # the dependent joint's own u and a do not enter (eq 17 replaces its rate): fix them at zero
+    lbY[n + dependent], ubY[n + dependent], Y0[n + dependent] = 0.0, 0.0, 0.0
+    lbA[dependent], ubA[dependent], A0[dependent] = 0.0, 0.0, 0.0
+    lbg, ubg = _bounds(nlp, options)
 
-    iterations = [0]
     setup_seconds = time.perf_counter() - setup_started
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
-        solution = solver(x0=x0.T.ravel(), p=P, lbx=lbx.T.ravel(), ubx=ubx.T.ravel(), lbg=lbg, ubg=ubg)
+        solution = solver(x0=np.concatenate([Y0.T.ravel(), A0.T.ravel()]), p=P,
+                          lbx=np.concatenate([lbY.T.ravel(), lbA.T.ravel()]), ubx=np.concatenate([ubY.T.ravel(), ubA.T.ravel()]),
+                          lbg=lbg, ubg=ubg)
     if interrupted:  # CasADi turns Ctrl-C inside IPOPT into a failed solve: hand it back to the caller
         raise KeyboardInterrupt
     solve_seconds = time.perf_counter() - started
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
-    iterations[0] = int(stats.get("iter_count", 0))
+    iterations = int(stats.get("iter_count", 0))
     if progress is not None:
-        progress(iterations[0])
-    x = np.asarray(solution["x"]).reshape(N + 1, 3 * n)
+        progress(iterations)
+    x = np.asarray(solution["x"]).ravel()
+    Y = x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n)
+    A = x[2 * n * (N + 1) :].reshape(N, n)
     g = np.asarray(solution["g"]).ravel()
     violation = float(max(np.max(np.maximum(lbg - g, 0), initial=0), np.max(np.maximum(g - ubg, 0), initial=0)))
-    result_knots = (x.reshape(N + 1, 3, n) / np.array([1.0, h, h * h])[None, :, None])
-    common = dict(node_times=times, knots=result_knots, dependent=f"phi{dependent + 1}", cost=float(solution["f"]),
-                  iterations=iterations[0], solve_seconds=solve_seconds, setup_seconds=setup_seconds,
-                  constraint_violation=violation, intervals=N, warm_start=warm_label)
-    binding = _binding(nlp, g, lbg, ubg, times)
+    rates = [np.asarray(v) for v in _transcription(structure).rate.map(N)(Y[:-1, :n].T, Y[:-1, n:].T, A.T, P)]
+    phi_dot = np.vstack([rates[0].T, np.asarray(_transcription(structure).rate(Y[-1, :n], Y[-1, n:], A[-1], P)[0]).T])
+    common = dict(node_times=times, phi=Y[:, :n], phi_dot=phi_dot, phi_ddot=rates[2].T, dependent=f"phi{dependent + 1}",
+                  cost=float(solution["f"]), iterations=iterations, solve_seconds=solve_seconds, setup_seconds=setup_seconds,
+                  constraint_violation=violation, intervals=N, warm_start=warm_label,
+                  binding=_binding(nlp, g, lbg, ubg, times))
     if not stats.get("success", False):
-        return OptimalResult(False, status, None, energy=float("nan"), binding=binding, **common)
-    plan = replan(scenario, backend, times, result_knots, dependent, N - final_intervals, P)
+        return OptimalResult(False, status, None, energy=float("nan"), **common)
+    plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
     from .collision import clearances
 
     c = clearances(plan, scenario, backend)
@@ -536,59 +568,66 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     why = "" if ok else (f", but the re-planned path is {plan.status}" if not plan.ok else ", but the re-planned path collides")
     final_rows = plan.segment == plan.segment.max()
     return OptimalResult(ok, status + why, plan, energy=plan_energy(backend, p, plan) if plan.ok else float("nan"),
-                         binding=binding, min_S=float(plan.S.min()),
-                         min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),
+                         min_S=float(plan.S.min()), min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),
                          min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum), **common)
 
 
-def _bounds(nlp: _NLP, scenario: Scenario, options: OptimalOptions):
+def _bounds(nlp: _NLP, options: OptimalOptions):
     """lbg, ubg: equalities at zero, margins from the options (a disabled one at -inf)."""
-    t = _transcription(scenario.robot.structure)
-    k = len(scenario.robot.structure)
+    t = _transcription(nlp.structure)
+    k = len(nlp.structure)
     size = nlp.rows["capture"][1]
     lbg, ubg = np.zeros(size), np.zeros(size)
     a, b = nlp.rows["margins"]
-    per_point = np.zeros(len(t.path_names))
-    per_point[0] = options.S_margin**2
-    J_path = -np.inf if options.J_margin_path is None else options.J_margin_path
-    per_point[-k:] = J_path
-    lbg[a:b], ubg[a:b] = np.tile(per_point, (b - a) // len(per_point)), np.inf
+    per_node = np.zeros(len(t.node_names))
+    per_node[0] = options.S_margin**2
+    per_node[-k:] = -np.inf if options.J_margin_path is None else options.J_margin_path
+    lbg[a:b], ubg[a:b] = np.tile(per_node, (b - a) // len(per_node)), np.inf
     a, b = nlp.rows["window"]
-    per_point = np.array([options.S_margin**2] + [options.J_margin**2] * k)
-    lbg[a:b], ubg[a:b] = np.tile(per_point, (b - a) // len(per_point)), np.inf
+    lbg[a:b], ubg[a:b] = _window_lower(nlp, options), np.inf
     return lbg, ubg
+
+
+def _window_rows(nlp: _NLP) -> list[tuple[int, int]]:
+    """(kind, point) of each window row in g's order: kind 0 is S(Htilde_bh^d), 1..k |det J_gk|,
+    k+1..2k the sign products; the rows are the window matrix's columns in turn (CasADi's vec)."""
+    k, points = len(nlp.structure), 2 * nlp.final_intervals + 1
+    rows = []
+    for column in range(points):
+        rows += [(0, column)] + [(1 + arm, column) for arm in range(k)]
+        if column < points - 1:
+            rows += [(1 + k + arm, column) for arm in range(k)]
+        else:
+            rows += [(-1, column) for arm in range(k)]  # padding: the products have one column fewer
+    return rows
+
+
+def _window_lower(nlp: _NLP, options: OptimalOptions) -> np.ndarray:
+    k = len(nlp.structure)
+    sign = options.J_margin**2 if options.keep_J_sign else -np.inf
+    return np.array([options.S_margin**2 if kind == 0 else -np.inf if kind < 0 else sign if kind > k else options.J_margin**2
+                     for kind, _ in _window_rows(nlp)])
 
 
 def _binding(nlp: _NLP, g, lbg, ubg, times) -> tuple[Violation, ...]:
     """The constraint groups violated at the last iterate, worst first (for an infeasible result)."""
     t = _transcription(nlp.structure)
-    points = len(CHECK_POINTS)
+    n = sum(nlp.structure)
+    named = []  # (name, time) per row, in the order of g
+    named += [("shooting continuity", times[1 + i // (2 * n)]) for i in range(2 * n * nlp.N)]
+    m = len(t.node_names)
+    named += [(t.node_names[i % m], times[i // (2 * m)] + (times[1] - times[0]) * (0.5 if (i // m) % 2 == 0 else 1.0))
+              for i in range(2 * m * nlp.N)]
+    first = nlp.N - nlp.final_intervals
     h = times[1] - times[0]
-    groups = []
-    a, b = nlp.rows["reactionless"]
-    groups += [(("reactionless (Htilde_bm phi_dot = 0)", "reactionless rate (d/dt Htilde_bm phi_dot = 0)")[i % 2], i,
-                h * (i // (2 * points) + CHECK_POINTS[(i // 2) % points])) for i in range(b - a)]
-    a, b = nlp.rows["margins"]
-    m = len(t.path_names)
-    groups += [(t.path_names[i % m], i, h * (i // (m * points) + CHECK_POINTS[(i // m) % points])) for i in range(b - a)]
-    a, b = nlp.rows["window"]
-    w = len(t.window_names)
-    start = times[nlp.N - nlp.final_intervals]
-    groups += [(t.window_names[i % w], i, start + h * (i // (w * points) + CHECK_POINTS[(i // w) % points])) for i in range(b - a)]
-    a, b = nlp.rows["capture"]
-    half = (b - a) // 2
-    groups += [("capture position" if i < half else "capture velocity", i, times[-1]) for i in range(b - a)]
-    offsets = [nlp.rows[name][0] for name in ("reactionless", "margins", "window", "capture")]
-    counts = [nlp.rows[name][1] - nlp.rows[name][0] for name in ("reactionless", "margins", "window", "capture")]
+    named += [(t.window_names[max(kind, 0)], times[first] + h * point / 2) for kind, point in _window_rows(nlp)]
+    half = (nlp.rows["capture"][1] - nlp.rows["capture"][0]) // 2
+    named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
     merged: dict[str, Violation] = {}
-    index = 0
-    for offset, count in zip(offsets, counts):
-        for name, i, when in groups[index : index + count]:
-            row = offset + i
-            worst = max(lbg[row] - g[row], g[row] - ubg[row])
-            if worst > 1e-6 and (name not in merged or worst > merged[name].worst):
-                merged[name] = Violation(name, float(worst), "t = end" if name.startswith("capture") else f"t = {when:.1f} s")
-        index += count
+    for row, (name, when) in enumerate(named):
+        worst = max(lbg[row] - g[row], g[row] - ubg[row])
+        if worst > 1e-6 and (name not in merged or worst > merged[name].worst):
+            merged[name] = Violation(name, float(worst), "t = end" if name.startswith("capture") else f"t = {when:.1f} s")
     return tuple(sorted(merged.values(), key=lambda v: -v.worst))
 
 
@@ -613,33 +652,46 @@ def _interrupts_recorded():
         signal.signal(signal.SIGINT, previous)
 
 
-def replan(scenario: Scenario, backend: Backend, times, knots, dependent: int, split: int, P: np.ndarray) -> Plan:
-    """The exact planners run on the optimised path: joint level (eq 17) to knot ``split`` with
-    the independent joints on the NLP's quintic splines, then task level (eq 15) to capture with
-    the end-effectors on the NLP's own paths (sampled every 0.1 s), corrected by a quintic that
-    takes up the small offset the exact dependent joint makes at the split and fades to zero,
-    so the grapple points and their velocity are met exactly."""
+def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: int, split: int) -> Plan:
+    """The exact planners run on the optimised path: joint level (eq 17) with the independent
+    joints on C2 quintic splines through the NLP's nodes, and over the final window task level
+    (eq 15). There the end-effectors follow that joint-level path and the orientations follow
+    it through xi_dot. Quintics added to the translations take up the RK4 error, so the grapple
+    points and their velocity are met exactly."""
     structure = scenario.robot.structure
     n, p = sum(structure), scenario.robot.parameters()
     joints = coordinate_names("joint", structure)
     independent = tuple(j for i, j in enumerate(joints) if i != dependent)
-    t_split, T = float(times[split]), scenario.duration
-    splines = [QuinticSpline(times, knots[:, 0, i], knots[:, 1, i], knots[:, 2, i]) for i in range(n)]
-    first = SegmentSpec("joint", t_split, independent, profiles={joints[i]: splines[i] for i in range(n) if i != dependent})
-    head = plan_segments(backend, p, scenario.q0, (first,), scenario.planner, scenario_hash=scenario.hash)
-    if not head.ok:
-        return head
-    samples = np.linspace(t_split, T, max(2, math.ceil((T - t_split) / 0.1)) + 1)
-    phi, phi_dot = (np.stack([spline.evaluate(samples)[j] for spline in splines], axis=1) for j in (0, 1))
-    position, velocity = (np.asarray(v).T for v in _transcription(structure).ee_motion.map(len(samples))(phi.T, phi_dot.T, P))
-    acceleration = np.gradient(velocity, samples, axis=0, edge_order=2)
-    rows = [kin.TASK_DIM * a + j for a in range(len(structure)) for j in range(len(TRANSLATIONS))]
-    offset = head.x_h[-1, rows] - position[0], head.xdot_h[-1, rows] - velocity[0]
-    fade = [Quintic(0.0, T - t_split, offset[0][r], 0.0, offset[1][r], 0.0).evaluate(samples - t_split) for r in range(len(rows))]
+    T, t_split = scenario.duration, float(times[split])
+    # C2 through the nodes: each node's acceleration the mean of its intervals' (the NLP's are
+    # piecewise constant), so the torques have no steps for the PD tracking to chase
+    node_accel = np.vstack([a[:1], (a[:-1] + a[1:]) / 2, a[-1:]])
+    profiles = {joints[i]: QuinticSpline(times, phi[:, i], u[:, i], node_accel[:, i]) for i in range(n) if i != dependent}
+    path = plan_segments(backend, p, scenario.q0, (SegmentSpec("joint", T, independent, profiles=profiles),),
+                         scenario.planner, scenario_hash=scenario.hash)
+    if not path.ok:
+        return path
+    window = path.t >= t_split - 1e-9
+    t_w = path.t[window] - t_split
+    pose, twist = path.x_h[window], path.xdot_h[window]
+    rate = np.gradient(twist, t_w, axis=0, edge_order=2)
+    obj = scenario.object
+    rows = [kin.TASK_DIM * arm + j for arm in range(len(structure)) for j in range(len(TRANSLATIONS))]
+    target = np.array([obj.grapple[arm][j] for arm in range(len(structure)) for j in range(len(TRANSLATIONS))])
+    target_v = np.array([obj.grapple_velocity(arm)[j] for arm in range(len(structure)) for j in range(len(TRANSLATIONS))])
     names = _independent(structure)
-    profiles = {names[r]: QuinticSpline(samples - t_split, position[:, r] + fade[r][0], velocity[:, r] + fade[r][1],
-                                        acceleration[:, r] + fade[r][2]) for r in range(len(rows))}
-    last = SegmentSpec("task", T - t_split, names, profiles=profiles)
+    task = {}
+    for r, row in enumerate(rows):
+        fix = Quintic(0.0, T - t_split, 0.0, target[r] - pose[-1, row], 0.0, target_v[r] - twist[-1, row]).evaluate(t_w)
+        task[names[r]] = QuinticSpline(t_w, pose[:, row] + fix[0], twist[:, row] + fix[1], rate[:, row] + fix[2])
+    # xi_dot = the joint-level path's twist: the planner's rates are the reactionless ones nearest to it
+    follow = [QuinticSpline(t_w, twist[:, c], rate[:, c], np.gradient(rate[:, c], t_w, edge_order=2)) for c in range(twist.shape[1])]
+
+    def xi_dot(t):
+        return np.stack([spline.evaluate(t)[0] for spline in follow], axis=1)
+
+    first = SegmentSpec("joint", t_split, independent, profiles=profiles)
+    last = SegmentSpec("task", T - t_split, names, profiles=task, xi_dot=xi_dot)
     return plan_segments(backend, p, scenario.q0, (first, last), scenario.planner, scenario_hash=scenario.hash)
 
 

@@ -135,3 +135,4 @@ class QuinticSpline:
         s = np.clip((t - self.t[k]) / (self.t[k + 1] - self.t[k]), 0.0, 1.0)
         x, xdot, xddot = hermite(self.t, self.x[:, None], self.xdot[:, None], self.xddot[:, None], k, s)
         return x[:, 0], xdot[:, 0], xddot[:, 0]
+
