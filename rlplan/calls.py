@@ -29,10 +29,18 @@ class Buffered:
         # an (rows, cols) column-major matrix is the C-order array of shape (cols, rows)
         self._in = [np.zeros((f.size2_in(i), f.size1_in(i))) for i in range(f.n_in())]
         self._out = [np.zeros((f.size2_out(j), f.size1_out(j))) for j in range(f.n_out())]
-        for i, x in enumerate(self._in):
+        self.bind(self._in, self._out)
+
+    def bind(self, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
+        """Point the buffer at these C-contiguous arrays (each the C-order form of an argument)."""
+        for i, x in enumerate(inputs):
             self._buffer.set_arg(i, memoryview(x.reshape(-1)))
-        for j, x in enumerate(self._out):
+        for j, x in enumerate(outputs):
             self._buffer.set_res(j, memoryview(x.reshape(-1)))
+
+    def run(self) -> None:
+        """Evaluate on whatever the buffer points at."""
+        self._trigger()
 
     def __call__(self, *args) -> list[np.ndarray]:
         for target, value in zip(self._in, args):
@@ -67,20 +75,28 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
     # a 2-D input with one column is a constant when others vary; any other width is an error
     if any(c not in (1, M) for c in columns):
         raise ValueError(f"{name}: inputs have {sorted(set(columns))} columns; each must have {M} or 1")
-    varying = [np.asarray(x, dtype=float) if np.ndim(x) == 2 and np.shape(x)[1] == M else None for x in inputs]
-    outs = [np.empty((call.f.size1_out(j), M * (call.f.size2_out(j) // width))) for j in range(call.f.n_out())]
-    for start in range(0, M, width):
-        used = min(width, M - start)
-        args = []
-        for x, v in zip(inputs, varying):
-            if v is None:
-                args.append(np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) == 2 else np.asarray(x, dtype=float))
-            else:
-                block = v[:, start : start + used]
-                if used < width:
-                    block = np.hstack([block, np.repeat(block[:, -1:], width - used, axis=1)])
-                args.append(block)
-        for o, value in zip(outs, call(*args)):
-            per = value.shape[1] // width  # an output may have several columns per mapped column
-            o[:, start * per : (start + used) * per] = value[:, : used * per]
-    return outs
+    # zero-copy blocks: each input laid out once as the C-order form of its columns (M, rows),
+    # padded to whole blocks by repeating its last column; the buffer is pointed at one block of
+    # inputs and outputs after another, so nothing is copied per block
+    blocks = -(-M // width)
+    laid_out = []
+    for x in inputs:
+        x = np.asarray(x, dtype=float)
+        if np.ndim(x) == 2 and np.shape(x)[1] == M:
+            full = np.empty((blocks * width, x.shape[0]))
+            full[:M] = x.T
+            full[M:] = x[:, -1]
+            laid_out.append((full, True))
+        else:
+            laid_out.append((np.ascontiguousarray(np.broadcast_to(x.reshape(-1), (width, x.size))), False))
+    per = [call.f.size2_out(j) // width for j in range(call.f.n_out())]
+    outs = [np.empty((blocks * width * per[j], call.f.size1_out(j))) for j in range(call.f.n_out())]
+    try:
+        for b in range(blocks):
+            rows = slice(b * width, (b + 1) * width)
+            call.bind([full[rows] if varies else full for full, varies in laid_out],
+                      [o[b * width * per[j] : (b + 1) * width * per[j]] for j, o in enumerate(outs)])
+            call.run()
+    finally:
+        call.bind(call._in, call._out)  # back to the wrapper's own arrays
+    return [o[: M * per[j]].T for j, o in enumerate(outs)]

@@ -13,6 +13,7 @@ import casadi as ca
 from . import planar as kin
 from .integration import DOPRI5, chunk, rk_step
 from .model import (
+    abs_det_from_qr,
     base_rates,
     expressions,
     partitioned_rates,
@@ -98,7 +99,8 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
             # J_g^-1 loses digits near a dynamic singularity (cond 1e5 on the paper's IV-B path);
             # projecting onto null(Htilde_bm) keeps the plan reactionless to rounding whatever
             # J_g's conditioning, and moves xdot_h only by the error the solve made anyway
-            phi_dot = ca.solve(ex.J_g, xdot)
+            Q, R = ex.J_g_qr
+            phi_dot = ca.solve(R, Q.T @ xdot)
             phi_dot = phi_dot - ex.Htilde_bm.T @ ca.solve(ex.Htilde_bm @ ex.Htilde_bm.T, ex.Htilde_bm @ phi_dot)
         qdot = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
         return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
@@ -114,7 +116,7 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
     if ex.Htilde_bh is not None:
         indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
-    indices["S_J_g"] = singularity_index(ex.J_g)
+    indices["S_J_g"] = abs_det_from_qr(ex.J_g_qr[1]) if ex.J_g_qr is not None else singularity_index(ex.J_g)
     indices["S_J_g_arms"] = ca.vertcat(*[singularity_index(block) for block in _arm_blocks(ex.J_g, structure)])
     observed = {
         "x_h": ex.x_h,

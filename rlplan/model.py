@@ -122,10 +122,17 @@ def reaction_rows(H: ca.SX) -> ca.SX:
     return H_bmw - H_bc @ ca.solve(H_bv, H_bmv)
 
 
-def task_rows(Htilde_bm: ca.SX, J_g: ca.SX) -> ca.SX:
-    """Htilde_bh = Htilde_bm J_g^-1 (eq 8); least squares when J_g has more rows than columns."""
+def task_rows(Htilde_bm: ca.SX, J_g: ca.SX, qr: tuple[ca.SX, ca.SX] | None = None) -> ca.SX:
+    """Htilde_bh = Htilde_bm J_g^-1 (eq 8); least squares when J_g has more rows than columns.
+
+    ``qr``: a QR factorisation (Q, R) of a square J_g to reuse: J_g^-T = Q R^-T, a triangular
+    solve instead of a second factorisation.
+    """
     rows, cols = J_g.shape
     if rows == cols:
+        if qr is not None:
+            Q, R = qr
+            return (Q @ ca.solve(R.T, Htilde_bm.T)).T
         return ca.solve(J_g.T, Htilde_bm.T).T
     if rows > cols:
         # J_g^+ = (J_g^T J_g)^-1 J_g^T; Htilde_bh J_g = Htilde_bm still holds with full column rank
@@ -149,6 +156,14 @@ def singularity_index(A: ca.SX) -> ca.SX:
     S = 1
     for i in range(diagonal.numel()):
         S = S * ca.fabs(diagonal[i])
+    return S
+
+
+def abs_det_from_qr(R: ca.SX) -> ca.SX:
+    """|det A| = prod |R_ii| of A = QR: S (eq 14) of a square matrix already factorised."""
+    S = 1
+    for i in range(R.shape[0]):
+        S = S * ca.fabs(R[i, i])
     return S
 
 
@@ -189,6 +204,8 @@ class Expressions:
     Htilde_bm: ca.SX
     Htilde_bh: ca.SX | None
     x_h: ca.SX
+    #: (Q, R) of J_g when it is square: one factorisation serves J_g^-1, J_g^-T and S(J_g)
+    J_g_qr: tuple[ca.SX, ca.SX] | None = None
 
 
 @lru_cache(maxsize=32)
@@ -199,5 +216,6 @@ def expressions(structure: tuple[int, ...]) -> Expressions:
     J_g = generalized_jacobian(H, J)
     Htilde_bm = reaction_rows(H)
     n, N = sum(structure), kin.TASK_DIM * len(structure)
-    Htilde_bh = task_rows(Htilde_bm, J_g) if N >= n else None
-    return Expressions(structure, sym, H, J, J_g, Htilde_bm, Htilde_bh, kin.ee_pose(sym.q, sym.p, structure))
+    J_g_qr = ca.qr(J_g) if N == n else None
+    Htilde_bh = task_rows(Htilde_bm, J_g, J_g_qr) if N >= n else None
+    return Expressions(structure, sym, H, J, J_g, Htilde_bm, Htilde_bh, kin.ee_pose(sym.q, sym.p, structure), J_g_qr)
