@@ -345,12 +345,19 @@ def plan_segments(
 
 
 def _hermite(t_nodes, y, ydot, t):
-    """Cubic Hermite interpolation of y (rows at t_nodes) with slopes ydot, at times t."""
+    """Cubic Hermite interpolation of y (rows at t_nodes) with slopes ydot, at times t.
+
+    Each interval's cubic is turned into power coefficients once and evaluated by Horner's
+    rule after one gather (a plan interpolates 12,001 points of 9 columns).
+    """
+    h = np.diff(t_nodes)[:, None]
+    rise = y[1:] - y[:-1]
+    slope_a, slope_b = h * ydot[:-1], h * ydot[1:]
+    cubic = np.stack([y[:-1], slope_a, 3 * rise - 2 * slope_a - slope_b, slope_a + slope_b - 2 * rise], axis=1)
     k = np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, len(t_nodes) - 2)
-    h = (t_nodes[k + 1] - t_nodes[k])[:, None]
-    s = ((t - t_nodes[k])[:, None]) / h
-    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-    return h00 * y[k] + h10 * h * ydot[k] + h01 * y[k + 1] + h11 * h * ydot[k + 1]
+    s = ((t - t_nodes[k]) / h[k, 0])[:, None]
+    c = cubic[k]
+    return c[:, 0] + s * (c[:, 1] + s * (c[:, 2] + s * c[:, 3]))
 
 
 def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
