@@ -2,7 +2,8 @@
 
 Exit codes: 0 success; 2 bad input (scenario, file, arguments); 3 the plan stopped at a
 singularity or could not meet its accuracy; 4 the optimisation did not converge; 5 building
-the generated code failed; 130 interrupted. Failures print one line naming the reason.
+the generated code failed; 130 interrupted. Failures print one line naming the reason. A sweep
+exits 0 when every case ran, whatever the cases' outcomes: those are its results.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import csv
 import io
 import json
 import logging
+import os
 import platform
 import sys
 import time
@@ -338,6 +340,36 @@ def cmd_optimize(args) -> int:
     return optimize_cli(args, _scenario(args), _backend, _metadata, _Failure, EXIT_INFEASIBLE)
 
 
+def cmd_sweep(args) -> int:
+    """Run a capture-envelope sweep (resuming a previous run in --out); print a line per strategy."""
+    from .sweep import dask_executor, envelope_figure, figure_axes, load_sweep, run_sweep, strategy_summary
+
+    sweep = load_sweep(args.sweep, strategies=args.strategies, backend=args.backend)
+    out = Path(args.out) if args.out else Path("results") / sweep.label
+    if args.workers < 1:
+        raise ScenarioError("--workers", f"must be at least 1, got {args.workers}")
+    progress = not args.quiet and sys.stderr.isatty()
+    if args.dask and not args.verbose:
+        # Dask sets its loggers to INFO when imported (through rlplan's handler, a line for each
+        # worker's coming and going); its configuration, read from the environment, says otherwise
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+    try:
+        if args.dask:
+            with dask_executor(args.dask, workers=args.workers) as executor:
+                run = run_sweep(sweep, out, executor=executor, progress=progress)
+        else:
+            run = run_sweep(sweep, out, workers=args.workers, progress=progress)
+    except KeyboardInterrupt:
+        raise _Failure(EXIT_INTERRUPTED, f"interrupted; the finished cases are kept in {out / 'results.csv'}: "
+                                         "run the same command again to resume") from None
+    axes = figure_axes(sweep)
+    figure = envelope_figure(run.rows, out / "envelope.png", *axes) if axes else None
+    _print(args, f"{len(run.rows)} cases: {run.computed} computed, {run.reused} already in {run.results}")
+    _print(args, "\n".join(strategy_summary(run.rows, sweep.strategies)))
+    _print(args, f"table: {run.table}\nfigure: {figure or 'none (the figure shows one or two axes)'}")
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------- parser
 
 def parser() -> argparse.ArgumentParser:
@@ -372,10 +404,17 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_simulate)
     p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
     p.add_argument("--out", help="plan file (.npz); default results/<case>-optimal.npz")
-    p.add_argument("--intervals", type=int, default=None, help="collocation intervals")
-    p.add_argument("--warm-start", choices=("none", "A", "B", "C"), default="B", help="initial guess from a paper strategy")
+    p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default 12)")
+    p.add_argument("--warm-start", choices=("none", "A", "B", "C"), default="C", help="initial guess from a paper strategy")
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
     p.set_defaults(run=cmd_optimize)
+    p = sub.add_parser("sweep", parents=[common], help="plan a grid of scenario variants with several strategies (resumable)")
+    p.add_argument("sweep", help="a sweep file, e.g. rlplan/data/sweep-iii-c.toml")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS, or 'local' for a local cluster")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
+    p.add_argument("--out", help="output folder (default: results/<sweep name>); a rerun resumes there")
+    p.add_argument("--strategies", nargs="+", metavar="NAME", help="instead of the file's: baseline, A, B, C, optimal")
+    p.set_defaults(run=cmd_sweep)
     p = sub.add_parser("figures", parents=[common], help="write all of the paper's figures")
     p.add_argument("--out", default="figures", help="output folder (default: figures)")
     p.set_defaults(run=cmd_figures)

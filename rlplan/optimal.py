@@ -16,16 +16,20 @@ dependent joint's acceleration chosen so that the base's angular acceleration is
 is the time derivative of the reactionless condition. Alternatives: the kinetic-energy
 integral ∫ φ̇ᵀ H_m φ̇ dt, and a wanted end-effector orientation at capture.
 
-**Constraints, at every node:**
+**Constraints.** At every node and at every interval's middle (the cubic Hermite midpoint):
 - S(H̃_bm^d) above a margin;
-- every link clear of the object and of the base;
-- optionally, each arm's det J_gk keeping its start sign above a margin;
-- the end-effectors at the grapple points at T, with the grapple points' velocity;
-- on the final ``final`` seconds, S(H̃_bh^d) and every S(J_gk) above margins.
+- every link clear of the object and of the base (9 samples per link); the hand's last
+  ``tip_exclusion`` m may come within the margin of the object, which it grasps, but not into
+  it or the base;
+- optionally, each arm's det J_gk keeping its start sign above a margin.
+
+On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
+sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
+grapple points' velocity.
 
 **Verified plan.** The solution is re-planned by the exact planners (``plan_segments``):
-- a joint-level segment (eq 17) with the independent joints on the NLP's piecewise-quadratic
-  paths;
+- a joint-level segment (eq 17) with the independent joints on C2 quintic splines through the
+  NLP's nodes;
 - then a task-level segment (eq 15) over the final window. There the end-effectors follow the
   joint-level path, corrected by quintics that take up the integration error, so the grapple
   points and their velocity are met exactly. The orientations follow the path through the

@@ -1,0 +1,778 @@
+"""Capture-envelope sweeps: plan one scenario over a grid of its fields with several strategies.
+
+A sweep is a TOML file with one ``[sweep]`` table::
+
+    [sweep]
+    base = "paper:III-C"                        # the scenario every case starts from
+    strategies = ["baseline", "A", "B", "optimal"]
+    simulate = false                            # true: track each plan under the scenario's control
+    seed = 0                                    # for random axes
+    [[sweep.axes]]
+    field = "object.spin_rate"                  # any path --set accepts ...
+    grid = { start = 0.0, stop = 0.04, num = 5 }
+    [[sweep.axes]]
+    field = "capture_time"                      # ... or the derived capture time (s)
+    values = [60.0, 120.0, 180.0]               # or random = { low = 60.0, high = 180.0, count = 8 }
+
+The cases are the cartesian product of the axes times the strategies:
+
+- "baseline": the base scenario's own segments;
+- "A", "B", "C": the paper's strategies on the case's robot, start and object, as
+  ``optimal.strategy_plan`` plans them but with capture targets of the case's spin rate
+  (``strategy_scenario``);
+- "optimal": ``optimal.optimize`` with 12 intervals, warm-started from strategy C.
+
+``capture_time`` scales every segment's duration and via-point times proportionally, the
+base scenario's and the strategies' alike, so every plan captures at that instant. Velocities
+(via points, segment ends, the object's) are left as they are.
+
+Each case has a stable key. ``run_sweep`` appends a row per finished case to
+``results.csv`` and never recomputes a key found there. At the end it writes the sorted
+``table.csv``. Cases run on any ``concurrent.futures.Executor``: a local process pool by
+default, or Dask through ``dask_executor``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import csv
+import hashlib
+import io
+import itertools
+import json
+import logging
+import os
+import signal
+import statistics
+import sys
+import threading
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .backend import Backend, load_backend
+from .errors import ResultFileError, RlplanError, ScenarioError
+from .plan import Plan
+from .results import _interrupts_deferred, atomic_write_bytes
+from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_scenario, read_document,
+                       resolve_document, split_reference)
+
+#: part of every case key: a change in what a case computes must change this, so that old
+#: results.csv rows are not taken for new ones
+SWEEP_FORMAT = "rlplan-sweep/1"
+STRATEGIES = ("baseline", "A", "B", "C", "optimal")
+#: the paper's case that holds each strategy's segments (as in ``optimal.strategy_plan``)
+STRATEGY_CASES = {"A": "IV-A", "B": "IV-B", "C": "IV-C"}
+#: tables a strategy takes from the case's scenario instead of its paper case
+SHARED_TABLES = ("robot", "start", "object", "planner", "control")
+CAPTURE_TIME = "capture_time"
+OPTIMAL_INTERVALS = 12
+RESULT_COLUMNS = ("strategy", "success", "status", "stop_reason", "stop_time_s", "energy", "min_S", "min_clearance_m",
+                  "collision_free", "max_omega_base", "runtime_s", "key")
+RESULTS_NAME, TABLE_NAME = "results.csv", "table.csv"
+SWEEP_KEYS = {"base", "strategies", "simulate", "seed", "axes"}
+SOURCES = ("values", "grid", "random")
+#: grid values are rounded to this many significant digits, so that linspace's rounding
+#: (0.030000000000000002) does not reach the keys, the table and the figure
+GRID_DIGITS = 12
+
+
+# ---------------------------------------------------------------- the sweep
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept field and its values; ``source`` ("values", "grid" or "random") says where in
+    the TOML they came from, so errors can name it."""
+
+    field: str
+    values: tuple
+    source: str
+
+
+@dataclass(frozen=True)
+class Case:
+    """One cell of the sweep: the base scenario with ``assignments`` applied, planned by ``strategy``.
+
+    base : the reference as the sweep file writes it (it goes into the key); reference : the
+    same, resolved against the sweep file's folder (what is loaded); backend : load_backend's
+    ``prefer``.
+    """
+
+    base: str
+    reference: str
+    assignments: tuple[tuple[str, object], ...]
+    strategy: str
+    simulate: bool = False
+    backend: str = "auto"
+
+    @property
+    def key(self) -> str:
+        return case_key(self.base, self.assignments, self.strategy)
+
+    def inputs(self) -> dict:
+        return {**dict(self.assignments), "strategy": self.strategy}
+
+    def describe(self) -> str:
+        return f"{self.strategy} at {', '.join(f'{f} = {v!r}' for f, v in self.assignments)}"
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep: the base scenario reference, its axes and strategies."""
+
+    label: str
+    base: str
+    reference: str
+    axes: tuple[Axis, ...]
+    strategies: tuple[str, ...]
+    simulate: bool = False
+    seed: int = 0
+    backend: str = "auto"
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(axis.field for axis in self.axes) + RESULT_COLUMNS
+
+    def cases(self) -> tuple[Case, ...]:
+        """The cartesian product of the axes (in declared order) times the strategies."""
+        fields = [axis.field for axis in self.axes]
+        return tuple(Case(self.base, self.reference, tuple(zip(fields, values)), strategy, self.simulate, self.backend)
+                     for values in itertools.product(*(axis.values for axis in self.axes)) for strategy in self.strategies)
+
+
+def _canonical(value):
+    """A value as the key sees it: every number a float (60 and 60.0 are one case)."""
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
+def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str) -> str:
+    """sha256 of the base reference, the axis assignments, the strategy and the sweep format.
+
+    The assignments are sorted by field and numbers written as floats, so that reordering the
+    axes or writing 60 for 60.0 does not change the key."""
+    payload = {"format": SWEEP_FORMAT, "base": base, "strategy": strategy,
+               "axes": sorted([field, _canonical(value)] for field, value in assignments)}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+# ---------------------------------------------------------------- reading and validation
+
+def load_sweep(path: str | Path, strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
+    """Read and validate a sweep file; ``strategies`` replaces the file's (e.g. from the CLI)."""
+    path = Path(path)
+    document, label = read_document(path)
+    return parse_sweep(document, path.parent, label, strategies, backend)
+
+
+def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sweep",
+                strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
+    """A Sweep from a parsed TOML document; ScenarioError naming the TOML path of any problem."""
+    _check_keys(document, "", {"sweep"}, {"sweep"})
+    t = _check_keys(document["sweep"], "sweep", SWEEP_KEYS, {"base", "axes"})
+    base = _string(t["base"], "sweep.base")
+    reference = _resolve_reference(base, directory)
+    _refused_as("sweep.base", lambda: load_scenario(reference))
+    seed = t.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError("sweep.seed", f"must be a non-negative integer, got {seed!r}")
+    simulate = t.get("simulate", False)
+    if not isinstance(simulate, bool):
+        raise ScenarioError("sweep.simulate", f"must be true or false, got {simulate!r}")
+    if strategies is None:
+        chosen = _strategies(t.get("strategies", ["baseline"]), "sweep.strategies")
+    else:
+        chosen = _strategies(list(strategies), "--strategies")
+    axes_table = t["axes"]
+    if not isinstance(axes_table, list) or not axes_table:
+        raise ScenarioError("sweep.axes", "must be a non-empty list of [[sweep.axes]] tables")
+    axes: list[Axis] = []
+    for i, table in enumerate(axes_table):
+        axis = _axis(table, f"sweep.axes[{i}]", (seed, i))
+        if axis.field in {a.field for a in axes}:
+            raise ScenarioError(f"sweep.axes[{i}].field", f"{axis.field!r} is already swept by another axis")
+        axes.append(axis)
+    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend)
+    _check_fields(sweep)
+    _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
+    return sweep
+
+
+def _resolve_reference(base: str, directory: Path) -> str:
+    """A scenario file named relative to the sweep file is found next to it; builtin names,
+    absolute paths and files not found there are left as written (relative to the working folder)."""
+    source, case = split_reference(base)
+    candidate = Path(directory) / source
+    if source in BUILTIN or Path(source).is_absolute() or not candidate.exists():
+        return base
+    return f"{candidate}:{case}" if case else str(candidate)
+
+
+def _refused_as(path: str, build):
+    """Run ``build``; a ScenarioError it raises is reported at ``path`` (the TOML key that caused it)."""
+    try:
+        return build()
+    except ScenarioError as exc:
+        raise ScenarioError(path, f"the scenario refuses it: {exc}") from None
+
+
+def _strategies(value, path: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(path, f"must be a non-empty list of strategies ({', '.join(STRATEGIES)})")
+    for k, name in enumerate(value):
+        _string(name, f"{path}[{k}]", STRATEGIES)
+        if name in value[:k]:
+            raise ScenarioError(f"{path}[{k}]", f"{name!r} is listed twice")
+    return tuple(value)
+
+
+def _axis(table, path: str, seed: tuple[int, int]) -> Axis:
+    t = _check_keys(table, path, {"field", *SOURCES}, {"field"})
+    field = _string(t["field"], f"{path}.field")
+    if not field:
+        raise ScenarioError(f"{path}.field", "must name a scenario field, e.g. object.spin_rate")
+    if field in RESULT_COLUMNS:
+        raise ScenarioError(f"{path}.field", f"{field!r} is the name of a result column")
+    given = [source for source in SOURCES if source in t]
+    if len(given) != 1:
+        raise ScenarioError(path, f"give exactly one of values, grid or random, got {', '.join(given) or 'none'}")
+    source = given[0]
+    values = {"values": _listed, "grid": _grid, "random": _random}[source](t[source], f"{path}.{source}", seed)
+    if field == CAPTURE_TIME:
+        for j, value in enumerate(values):
+            where = f"{path}.values[{j}]" if source == "values" else f"{path}.{source}"
+            if _number(value, where) <= 0:
+                raise ScenarioError(where, f"a capture time must be positive, got {value!r}")
+    return Axis(field, values, source)
+
+
+def _listed(value, path: str, seed) -> tuple:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(path, "must be a non-empty list of values")
+    for j, item in enumerate(value):
+        if not isinstance(item, (int, float, str, bool)):
+            raise ScenarioError(f"{path}[{j}]", f"must be a number, string or boolean, got {item!r}")
+        same = json.dumps(_canonical(item))
+        if any(json.dumps(_canonical(earlier)) == same for earlier in value[:j]):
+            raise ScenarioError(f"{path}[{j}]", f"repeats the value {item!r}")
+    return tuple(value)
+
+
+def _count(value, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ScenarioError(path, f"must be a positive integer, got {value!r}")
+    return value
+
+
+def _grid(value, path: str, seed) -> tuple[float, ...]:
+    t = _check_keys(value, path, {"start", "stop", "num"}, {"start", "stop", "num"})
+    start, stop, num = _number(t["start"], f"{path}.start"), _number(t["stop"], f"{path}.stop"), _count(t["num"], f"{path}.num")
+    if num > 1 and start == stop:
+        raise ScenarioError(f"{path}.stop", f"must differ from start for {num} values, got {stop!r}")
+    return tuple(float(f"{v:.{GRID_DIGITS}g}") for v in np.linspace(start, stop, num))
+
+
+def _random(value, path: str, seed: tuple[int, int]) -> tuple[float, ...]:
+    t = _check_keys(value, path, {"low", "high", "count"}, {"low", "high", "count"})
+    low, high, count = _number(t["low"], f"{path}.low"), _number(t["high"], f"{path}.high"), _count(t["count"], f"{path}.count")
+    if not low < high:
+        raise ScenarioError(f"{path}.high", f"must be above low ({low!r}), got {high!r}")
+    # one stream per axis, seeded by (seed, axis index): adding an axis does not change the others' draws
+    return tuple(float(v) for v in np.random.default_rng(list(seed)).uniform(low, high, count))
+
+
+def _check_fields(sweep: Sweep) -> None:
+    """Build the scenario for every listed value (grids and random axes: their two extremes),
+    the other axes at their first value, so a refused field fails here and not in every case."""
+    first = [(axis.field, axis.values[0]) for axis in sweep.axes]
+    for i, axis in enumerate(sweep.axes):
+        if axis.source == "values":
+            checks = [(f"sweep.axes[{i}].values[{j}]", v) for j, v in enumerate(axis.values)]
+        else:
+            checks = [(f"sweep.axes[{i}].{axis.source}", v) for v in (min(axis.values), max(axis.values))]
+        for where, value in checks:
+            assignments = tuple((axis.field, value) if k == i else a for k, a in enumerate(first))
+            _refused_as(where, lambda: case_scenario(sweep.reference, assignments))
+
+
+def _check_strategies(sweep: Sweep, path: str) -> None:
+    """Each strategy's scenario must build on the base (e.g. the robot has the coordinates it names)."""
+    assignments = tuple((axis.field, axis.values[0]) for axis in sweep.axes)
+    scenario = case_scenario(sweep.reference, assignments)
+    for k, name in enumerate(sweep.strategies):
+        strategy = "C" if name == "optimal" else name
+        if strategy in STRATEGY_CASES:
+            _refused_as(f"{path}[{k}]", lambda: strategy_scenario(strategy, scenario, capture_time(assignments)))
+
+
+# ---------------------------------------------------------------- the scenarios of a case
+
+def _toml_literal(value) -> str:
+    """``value`` in the TOML syntax ``apply_override`` reads."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a TOML basic string
+    return repr(value)  # ints; floats round-trip exactly (inf and nan are TOML too)
+
+
+def capture_time(assignments: Iterable[tuple[str, object]]) -> float | None:
+    return next((float(v) for f, v in assignments if f == CAPTURE_TIME), None)
+
+
+def rescaled(document: dict, capture: float) -> dict:
+    """A resolved (already validated) document with every segment duration and via time scaled
+    by the same factor, so that the segments end at ``capture`` seconds."""
+    out = copy.deepcopy(document)
+    factor = capture / sum(float(s["duration"]) for s in out["segments"])
+    for segment in out["segments"]:
+        segment["duration"] = segment["duration"] * factor
+        for via in segment.get("via", []):
+            via["time"] = via["time"] * factor
+    return out
+
+
+def case_scenario(reference: str, assignments: Iterable[tuple[str, object]]) -> Scenario:
+    """The base scenario with the case's fields set (``--set`` semantics) and its capture time applied."""
+    assignments = tuple(assignments)
+    overrides = tuple(f"{f}={_toml_literal(v)}" for f, v in assignments if f != CAPTURE_TIME)
+    scenario = load_scenario(reference, overrides=overrides)
+    capture = capture_time(assignments)
+    return scenario if capture is None else build_scenario(rescaled(scenario.resolved, capture))
+
+
+def strategy_scenario(name: str, scenario: Scenario, capture: float | None = None) -> Scenario:
+    """Strategy A, B or C's segments on ``scenario``'s robot, start, object, planner and control.
+
+    Unlike ``optimal.strategy_plan``, which keeps the paper case's capture targets (parsed
+    with the paper's 0.02 rad/s), the segments are parsed again with this scenario's object.
+    A spin-rate axis therefore moves the grapple velocities of the strategies too."""
+    document, label = read_document("paper")
+    resolved = resolve_document(document, STRATEGY_CASES[name])
+    resolved.setdefault("name", label)
+    for table in SHARED_TABLES:
+        if table in scenario.resolved:
+            resolved[table] = copy.deepcopy(scenario.resolved[table])
+        else:
+            resolved.pop(table, None)
+    return build_scenario(resolved if capture is None else rescaled(resolved, capture))
+
+
+# ---------------------------------------------------------------- one case
+
+@lru_cache(maxsize=None)
+def worker_backend(structure: tuple[int, ...], prefer: str = "auto") -> Backend:
+    """The model functions, built (or loaded from the cache) once per worker process: every
+    task a worker runs reuses them (load_backend caches compiled builds, but not in-process ones)."""
+    return load_backend(structure, prefer=prefer)
+
+
+def _plan(scenario: Scenario, backend: Backend) -> Plan:
+    from .planner import plan_segments
+
+    return plan_segments(backend, scenario.robot.parameters(), scenario.q0, scenario.segments, scenario.planner,
+                         scenario_hash=scenario.hash)
+
+
+def _planned(case: Case) -> tuple[Scenario, Plan | None, str, Backend]:
+    """The case's plan, the scenario it was made for and its status (None: no plan at all)."""
+    scenario = case_scenario(case.reference, case.assignments)
+    backend = worker_backend(scenario.robot.structure, case.backend)
+    capture = capture_time(case.assignments)
+    if case.strategy == "baseline":
+        plan = _plan(scenario, backend)
+        return scenario, plan, plan.status, backend
+    if case.strategy in STRATEGY_CASES:
+        strategy = strategy_scenario(case.strategy, scenario, capture)
+        plan = _plan(strategy, backend)
+        return strategy, plan, plan.status, backend
+    from .optimal import OptimalOptions, optimize
+
+    warm = _plan(strategy_scenario("C", scenario, capture), backend)
+    result = optimize(scenario, backend, OptimalOptions(intervals=OPTIMAL_INTERVALS), warm_start=warm, warm_label="C")
+    return scenario, result.plan, result.status if result.plan is not None else result.describe(), backend
+
+
+def _measured(scenario: Scenario, plan: Plan, backend: Backend, simulate: bool) -> dict:
+    from .collision import clearances
+    from .optimal import plan_energy
+    from .pipeline import simulation_options
+    from .simulator import simulate_plan
+
+    p = scenario.robot.parameters()
+    c = clearances(plan, scenario, backend)
+    omega = float("nan")
+    if simulate and plan.ok:
+        omega = float(simulate_plan(backend, p, plan, simulation_options(scenario)).metrics.max_omega_base)
+    return {
+        "success": plan.ok,
+        "stop_reason": plan.stop.reason if plan.stop else "",
+        "stop_time_s": float(plan.stop.time) if plan.stop else float("nan"),
+        "energy": plan_energy(backend, p, plan) if plan.ok else float("nan"),
+        "min_S": float(plan.S.min()),
+        "min_clearance_m": float(c.minimum),
+        "collision_free": bool(c.collision_free),
+        "max_omega_base": omega,
+    }
+
+
+def run_case(case: Case) -> dict:
+    """One row of the table: the case's inputs and what its plan achieved.
+
+    success : the plan reaches the capture (collisions are the separate collision_free);
+    energy : ∫ τᵀτ dt (N^2 m^2 s) of a successful plan; max_omega_base : rad/s under the
+    scenario's control, NaN unless the sweep simulates. A case that cannot be planned is a
+    result, not an exception: its status reads "error: <message>".
+    """
+    started = time.perf_counter()
+    row = {**case.inputs(), "success": False, "status": "", "stop_reason": "", "stop_time_s": float("nan"),
+           "energy": float("nan"), "min_S": float("nan"), "min_clearance_m": float("nan"), "collision_free": None,
+           "max_omega_base": float("nan")}
+    try:
+        scenario, plan, status, backend = _planned(case)
+        row["status"] = status
+        if plan is not None:
+            row.update(_measured(scenario, plan, backend, case.simulate))
+    except Exception as exc:  # noqa: BLE001 -- any failure of one case is recorded, and the sweep goes on
+        row["status"] = f"error: {' '.join(str(exc).split()) or type(exc).__name__}"
+    row["runtime_s"] = time.perf_counter() - started
+    row["key"] = case.key
+    return row
+
+
+# ---------------------------------------------------------------- result files
+
+def _cell(value) -> str:
+    """A value as written to the CSV: floats exactly (repr round-trips), booleans as true/false."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    return str(value)
+
+
+def _csv_text(rows: Iterable[Sequence[str]]) -> str:
+    text = io.StringIO()
+    csv.writer(text, lineterminator="\n").writerows(rows)
+    return text.getvalue()
+
+
+def read_results(path: Path, columns: Sequence[str]) -> dict[str, dict[str, str]]:
+    """The finished rows of ``results.csv`` by case key ({} if there is none).
+
+    A run killed while writing leaves at most a partial last line: it is dropped, and the file
+    rewritten without it, so that the next appended row starts on a line of its own."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    data = path.read_bytes()
+    complete = data[: data.rfind(b"\n") + 1]
+    if complete != data:
+        atomic_write_bytes(path, complete)
+    try:
+        lines = list(csv.reader(io.StringIO(complete.decode("utf-8"), newline="")))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ResultFileError(f"{path}: not a sweep results file ({exc})") from None
+    if not lines:
+        return {}
+    if lines[0] != list(columns):
+        raise ResultFileError(f"{path}: written by a sweep with the columns {', '.join(lines[0])}, not this one's; "
+                              "use another output folder")
+    rows = {}
+    for number, line in enumerate(lines[1:], start=2):
+        if len(line) != len(columns):
+            raise ResultFileError(f"{path}: line {number} has {len(line)} fields, expected {len(columns)}")
+        row = dict(zip(columns, line))
+        rows.setdefault(row["key"], row)
+    return rows
+
+
+def _sort_order(value) -> tuple:
+    """Numbers in numeric order, then strings."""
+    if isinstance(value, (int, float)):
+        return (0, float(value), "")
+    return (1, 0.0, str(value))
+
+
+def table_rows(sweep: Sweep, done: Mapping[str, Mapping[str, str]]) -> list[dict[str, str]]:
+    """The finished rows of ``sweep``'s cases, sorted by the axis values and then the strategy order."""
+    order = {name: k for k, name in enumerate(sweep.strategies)}
+    cases = sorted(sweep.cases(), key=lambda c: (tuple(_sort_order(v) for _, v in c.assignments), order[c.strategy]))
+    return [dict(done[c.key]) for c in cases if c.key in done]
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """What ``run_sweep`` did: where it wrote, the table's rows, how many cases it computed
+    and how many it found already done in results.csv."""
+
+    results: Path
+    table: Path
+    rows: tuple[dict[str, str], ...]
+    computed: int
+    reused: int
+
+
+def _ignore_interrupts() -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the sweep and ends the workers,
+    # which would otherwise each print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _stop_workers(executor: Executor) -> None:
+    """End a process pool's workers now instead of letting them finish their case (an optimal
+    case takes up to a minute); its rows are not written, so a rerun computes them again."""
+    terminate = getattr(executor, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        process.terminate()
+
+
+def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = None, workers: int = 2,
+              progress: bool = True) -> SweepRun:
+    """Run every case of ``sweep`` not yet in ``out_dir/results.csv`` and write ``out_dir/table.csv``.
+
+    ``executor``: any concurrent.futures Executor (e.g. ``dask_executor``), left open for the
+    caller; by default a process pool of ``workers`` processes, shut down at the end. Each row
+    is appended and fsync'd as its case finishes, so an interrupted sweep loses only its
+    running cases: run it again to finish. A worker that dies (not a failing case: those are
+    rows) raises RlplanError after the finished rows are written.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results, columns = out_dir / RESULTS_NAME, sweep.columns
+    done = read_results(results, columns)
+    cases = sweep.cases()
+    pending = [c for c in cases if c.key not in done]
+    reused = len(cases) - len(pending)
+    own = executor is None and bool(pending)
+    if own:
+        executor = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts)
+    from tqdm import tqdm
+
+    futures: dict[Future, Case] = {}
+    broken: list[str] = []
+    try:
+        with open(results, "a", newline="", encoding="utf-8") as handle, \
+                tqdm(total=len(cases), initial=reused, desc="sweep", unit="case", file=sys.stderr,
+                     disable=not progress, dynamic_ncols=True) as bar:
+            if handle.tell() == 0:
+                _append(handle, columns)
+            for case in pending:  # one at a time, so an interrupt cancels every one already submitted
+                futures[executor.submit(run_case, case)] = case
+            for future in as_completed(futures):
+                try:
+                    row = future.result()
+                except Exception as exc:  # noqa: BLE001 -- the worker failed, not the case: keep the others
+                    broken.append(f"{futures[future].describe()}: {type(exc).__name__}: {exc}")
+                    continue
+                cells = [_cell(row[c]) for c in columns]
+                _append(handle, cells)
+                done[row["key"]] = dict(zip(columns, cells))
+                bar.update()
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        if own:
+            _stop_workers(executor)
+            executor.shutdown(wait=False, cancel_futures=True)
+        raise
+    if own:
+        executor.shutdown(wait=True)
+    if broken:
+        raise RlplanError(f"{len(broken)} case(s) were lost with their worker (run again to retry them); "
+                          f"first: {broken[0]}")
+    rows = table_rows(sweep, done)
+    table = write_table(out_dir / TABLE_NAME, columns, rows)
+    return SweepRun(results, table, tuple(rows), len(pending), reused)
+
+
+def _append(handle, cells: Sequence[str]) -> None:
+    """One line, on disk before the next: a killed run loses at most this line, which
+    ``read_results`` then drops (a Ctrl-C waits until the line is complete)."""
+    with _interrupts_deferred():
+        handle.write(_csv_text([cells]))
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+def write_table(path: Path, columns: Sequence[str], rows: Iterable[Mapping[str, str]]) -> Path:
+    return atomic_write_bytes(path, _csv_text([list(columns), *([row[c] for c in columns] for row in rows)]).encode())
+
+
+# ---------------------------------------------------------------- Dask
+
+class DaskExecutor(Executor):
+    """A Dask client's concurrent.futures executor that also closes the client, and the local
+    cluster it started, when it is shut down."""
+
+    def __init__(self, client, cluster=None):
+        self.client, self.cluster = client, cluster
+        self._executor = client.get_executor()
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._executor.shutdown(wait=wait and not cancel_futures)  # without waiting it cancels
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def __exit__(self, exc_type, exc, traceback) -> bool:
+        # leaving on an error (Ctrl-C) cancels what is left: waiting for it could wait forever
+        # on tasks whose workers are gone
+        self.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+        return False
+
+
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT ignored while the block starts processes: they inherit it (Python keeps an ignored
+    SIGINT ignored), so a Ctrl-C stops this process's sweep and not every worker with a traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def dask_executor(address: str, workers: int = 2) -> DaskExecutor:
+    """An Executor on the Dask scheduler at ``address``, or on a new local cluster of
+    ``workers`` single-threaded processes when ``address`` is "local"."""
+    try:
+        import distributed
+    except ImportError:
+        raise RlplanError('Dask sweeps need the distributed package: pip install "rlplan[sweep]"') from None
+    if address != "local":
+        try:
+            return DaskExecutor(distributed.Client(address))
+        except (OSError, TimeoutError) as exc:  # OSError would read as a file problem in the CLI
+            raise RlplanError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    # processes, not threads: each worker keeps its own compiled model, and the planners hold the GIL
+    with _interrupts_ignored():
+        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                           silence_logs=logging.ERROR)
+    try:
+        return DaskExecutor(distributed.Client(cluster), cluster)
+    except BaseException:
+        cluster.close()
+        raise
+
+
+# ---------------------------------------------------------------- reporting
+
+def _true(value) -> bool:
+    return value is True or str(value).lower() == "true"
+
+
+def strategy_summary(rows: Iterable[Mapping], strategies: Sequence[str]) -> list[str]:
+    """One line per strategy: cases, successes (collision-free among them), median energy of the successes."""
+    rows = list(rows)
+    lines = []
+    for name in strategies:
+        mine = [r for r in rows if r["strategy"] == name]
+        ok = [r for r in mine if _true(r["success"])]
+        clear = sum(_true(r["collision_free"]) for r in ok)
+        energy = f"{statistics.median(float(r['energy']) for r in ok):.4g} N^2 m^2 s" if ok else "-"
+        lines.append(f"{name}: {len(mine)} cases, {len(ok)} succeeded ({clear} collision-free), median energy {energy}")
+    return lines
+
+
+def figure_axes(sweep: Sweep) -> tuple[str, str | None] | None:
+    """The envelope figure's x and y fields for this sweep (None: it has more than two axes)."""
+    fields = [axis.field for axis in sweep.axes]
+    if len(fields) > 2:
+        return None
+    if set(fields) == {CAPTURE_TIME, "object.spin_rate"}:
+        return CAPTURE_TIME, "object.spin_rate"
+    return fields[0], (fields[1] if len(fields) == 2 else None)
+
+
+LABELS = {CAPTURE_TIME: "capture time (s)", "object.spin_rate": "object spin rate (rad/s)"}
+
+
+def _axis_values(rows: Sequence[Mapping], field: str | None) -> list:
+    if field is None:
+        return [None]
+
+    def typed(value):
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            return value
+
+    return sorted({typed(r[field]) for r in rows}, key=_sort_order)
+
+
+def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str = CAPTURE_TIME,
+                    y: str | None = "object.spin_rate") -> Path:
+    """One panel per strategy, side by side: a cell per case at (x, y), coloured by energy where
+    the plan reaches the capture, grey with a cross where it does not; hatched where it collides.
+    Rows as read from table.csv or returned by run_case. Written atomically as a PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch, Rectangle
+
+    from .figures import DPI, _save_atomic
+
+    rows = list(table_rows)
+    if not rows:
+        raise ValueError("no rows to draw")
+    strategies = list(dict.fromkeys(r["strategy"] for r in rows))
+    xs, ys = _axis_values(rows, x), _axis_values(rows, y)
+    energies = [float(r["energy"]) for r in rows if _true(r["success"])]
+    positive = [e for e in energies if e > 0]
+    # energies span orders of magnitude across strategies (0.013 to 0.56 on III-C): a log scale
+    norm = (LogNorm(min(positive), max(positive)) if positive and len(positive) == len(energies) and min(positive) < max(positive)
+            else Normalize(min(energies, default=0.0), max(energies, default=1.0)))
+    cmap = ScalarMappable(norm, "viridis")
+    fig = Figure(figsize=(1.2 + 2.9 * len(strategies), 3.4 if y else 2.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(strategies), sharey=True, squeeze=False)[0]
+    for ax, name in zip(axes, strategies):
+        seen = set()
+        mine = [r for r in rows if r["strategy"] == name]
+        for r in mine:
+            i, j = xs.index(_axis_values([r], x)[0]), ys.index(_axis_values([r], y)[0])
+            if (i, j) in seen:
+                raise ValueError(f"{name}: several cases at {x} = {xs[i]}, {y} = {ys[j]}; the table sweeps more than x and y")
+            seen.add((i, j))
+            if _true(r["success"]):
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=cmap.to_rgba(float(r["energy"])), edgecolor="white"))
+                if not _true(r["collision_free"]):
+                    ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.15", linewidth=0))
+            else:
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="0.85", edgecolor="white"))
+                ax.plot(i, j, marker="x", color="0.35", markersize=7)
+        ax.set_xlim(-0.5, len(xs) - 0.5)
+        ax.set_ylim(-0.5, len(ys) - 0.5)
+        ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
+        ax.set_xlabel(LABELS.get(x, x))
+        ax.set_title(f"{name} ({sum(_true(r['success']) for r in mine)}/{len(mine)} reached)", fontsize=10)
+    if y:
+        axes[0].set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
+        axes[0].set_ylabel(LABELS.get(y, y))
+    else:
+        axes[0].set_yticks([])
+    fig.colorbar(cmap, ax=list(axes), label="energy ∫τᵀτ dt (N² m² s)", shrink=0.9)
+    fig.legend(handles=[Patch(facecolor="0.85", label="× no capture (singular, inaccurate or error)"),
+                        Patch(facecolor="white", edgecolor="0.15", hatch="///", label="captures, but collides")],
+               loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    out_path = Path(out_path)
+    _save_atomic(fig, out_path, DPI)
+    return out_path

@@ -1,0 +1,318 @@
+"""Capture-envelope sweeps: the sweep file's validation, the case grid and its keys, identical
+tables from a process pool and from Dask, resuming without recomputing, the figure, the CLI."""
+
+from __future__ import annotations
+
+import csv
+import math
+import tomllib
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlplan.cli import main
+from rlplan.errors import ResultFileError, ScenarioError
+from rlplan.optimal import strategy_plan
+from rlplan.sweep import (RESULTS_NAME, _plan, case_scenario, dask_executor, envelope_figure, load_sweep, parse_sweep,
+                          read_results, run_case, run_sweep, strategy_scenario, strategy_summary, worker_backend)
+
+PNG = b"\x89PNG\r\n\x1a\n"
+#: 2 spin rates x 2 capture times x baseline and A: 8 cases of about 0.5 s
+TINY = """
+[sweep]
+base = "paper:III-C"
+strategies = ["baseline", "A"]
+[[sweep.axes]]
+field = "object.spin_rate"
+values = [0.01, 0.02]
+[[sweep.axes]]
+field = "capture_time"
+values = [90.0, 120.0]
+"""
+
+
+def sweep_of(text: str, **kwargs):
+    return parse_sweep(tomllib.loads(text), **kwargs)
+
+
+def without_runtime(rows):
+    return [{k: v for k, v in row.items() if k != "runtime_s"} for row in rows]
+
+
+def table(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+class CountingExecutor(Executor):
+    """Runs each task at once in this process and counts them: what a resumed sweep recomputes."""
+
+    def __init__(self):
+        self.submitted = []
+
+    def submit(self, fn, /, *args, **kwargs):
+        self.submitted.append(args[0])
+        future = Future()
+        future.set_result(fn(*args, **kwargs))
+        return future
+
+
+@pytest.fixture(scope="module", autouse=True)
+def session_cache(cache_dir, paper_backend):
+    """Workers (forked, spawned by Dask, or this process) load the session's compiled model."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+        patch.setenv("MPLBACKEND", "Agg")
+        yield
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """The tiny sweep on a local process pool of 2 workers."""
+    out = tmp_path_factory.mktemp("pool")
+    with ProcessPoolExecutor(2) as executor:
+        run = run_sweep(sweep_of(TINY), out, executor=executor, progress=False)
+    return run
+
+
+# ---------------------------------------------------------------- validation
+
+GOOD_AXIS = '[[sweep.axes]]\nfield = "object.spin_rate"\nvalues = [0.0]\n'
+
+
+@pytest.mark.parametrize("text, field", [
+    ('[sweep]\nbase = "paper:III-C"\n' + GOOD_AXIS + '[other]\n', "other"),
+    ('[sweep]\nbase = "paper:III-C"\ncolour = 1\n' + GOOD_AXIS, "sweep.colour"),
+    ('[sweep]\n' + GOOD_AXIS, "sweep.base"),
+    ('[sweep]\nbase = "paper:IX"\n' + GOOD_AXIS, "sweep.base"),
+    ('[sweep]\nbase = "paper:III-C"\naxes = []\n', "sweep.axes"),
+    ('[sweep]\nbase = "paper:III-C"\nstrategies = ["baseline", "Z"]\n' + GOOD_AXIS, "sweep.strategies[1]"),
+    ('[sweep]\nbase = "paper:III-C"\nstrategies = ["A", "A"]\n' + GOOD_AXIS, "sweep.strategies[1]"),
+    ('[sweep]\nbase = "paper:III-C"\nstrategies = []\n' + GOOD_AXIS, "sweep.strategies"),
+    ('[sweep]\nbase = "paper:III-C"\nsimulate = "yes"\n' + GOOD_AXIS, "sweep.simulate"),
+    ('[sweep]\nbase = "paper:III-C"\nseed = -1\n' + GOOD_AXIS, "sweep.seed"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nvalues = [1]\n', "sweep.axes[0].field"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nstep = 1\n', "sweep.axes[0].step"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\n', "sweep.axes[0]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nvalues = [0.0]\n'
+     'grid = { start = 0, stop = 1, num = 2 }\n', "sweep.axes[0]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nvalues = []\n', "sweep.axes[0].values"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nvalues = [0.01, 0.01]\n',
+     "sweep.axes[0].values[1]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\ngrid = { start = 0, stop = 1, num = 0 }\n',
+     "sweep.axes[0].grid.num"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\ngrid = { start = 1, stop = 1, num = 3 }\n',
+     "sweep.axes[0].grid.stop"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\ngrid = { start = 0, num = 3 }\n',
+     "sweep.axes[0].grid.stop"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nrandom = { low = 1, high = 0, count = 3 }\n',
+     "sweep.axes[0].random.high"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nrandom = { low = 0, high = 1, count = 2.5 }\n',
+     "sweep.axes[0].random.count"),
+    ('[sweep]\nbase = "paper:III-C"\n' + GOOD_AXIS + GOOD_AXIS, "sweep.axes[1].field"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin_rate"\nvalues = [0.01, "fast"]\n',
+     "sweep.axes[0].values[1]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "object.spin"\nvalues = [0.01]\n', "sweep.axes[0].values[0]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "robot.base.mass"\ngrid = { start = 100, stop = -100, num = 3 }\n',
+     "sweep.axes[0].grid"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "capture_time"\nvalues = [120, 0]\n', "sweep.axes[0].values[1]"),
+    ('[sweep]\nbase = "paper:III-C"\n[[sweep.axes]]\nfield = "status"\nvalues = [1]\n', "sweep.axes[0].field"),
+])
+def test_invalid_sweeps_name_the_field(text, field):
+    with pytest.raises(ScenarioError) as info:
+        sweep_of(text)
+    assert info.value.field == field, str(info.value)
+
+
+def test_strategies_from_the_command_line_are_checked():
+    with pytest.raises(ScenarioError) as info:
+        sweep_of(TINY, strategies=["baseline", "D"])
+    assert info.value.field == "--strategies[1]"
+    assert sweep_of(TINY, strategies=["B"]).strategies == ("B",)
+
+
+def test_a_strategy_the_scenario_cannot_take_is_refused(tmp_path):
+    """Strategy A captures an object: a base scenario without one cannot take it."""
+    paper = resources.files("rlplan.data").joinpath("paper.toml").read_text()
+    scenario = tmp_path / "no-object.toml"
+    scenario.write_text(paper.split("# A 1 m disk")[0] + '[[segments]]\nlevel = "joint"\nduration = 10.0\n'
+                        'independent = ["phi2", "phi3", "phi4", "phi5", "phi6"]\n')
+    (tmp_path / "s.toml").write_text('[sweep]\nbase = "no-object.toml"\nstrategies = ["baseline", "A"]\n'
+                                     '[[sweep.axes]]\nfield = "planner.dt"\nvalues = [0.01, 0.02]\n')
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(tmp_path / "s.toml")
+    assert info.value.field == "sweep.strategies[1]" and "capture needs an [object] table" in info.value.reason
+    # the base, relative to the sweep file, is found next to it whatever the working folder
+    assert load_sweep(tmp_path / "s.toml", strategies=["baseline"]).reference == str(scenario)
+
+
+# ---------------------------------------------------------------- the grid and its keys
+
+def test_the_shipped_sweep():
+    sweep = load_sweep(resources.files("rlplan.data").joinpath("sweep-iii-c.toml"))
+    assert sweep.base == "paper:III-C" and sweep.strategies == ("baseline", "A", "B", "optimal")
+    assert [a.values for a in sweep.axes] == [(0.0, 0.01, 0.02, 0.03, 0.04), (60.0, 90.0, 120.0, 150.0, 180.0)]
+    assert len(sweep.cases()) == 100 and not sweep.simulate
+
+
+def test_cases_and_keys_are_deterministic():
+    cases = sweep_of(TINY).cases()
+    assert len(cases) == 8
+    assert [c.key for c in cases] == [c.key for c in sweep_of(TINY).cases()]
+    assert len({c.key for c in cases}) == 8
+    assert cases[0].assignments == (("object.spin_rate", 0.01), ("capture_time", 90.0)) and cases[0].strategy == "baseline"
+    # the key is the case, not how the file writes it: axes in another order, 90 for 90.0
+    swapped = TINY.replace('"object.spin_rate"\nvalues = [0.01, 0.02]', '"X"').replace(
+        '"capture_time"\nvalues = [90.0, 120.0]', '"object.spin_rate"\nvalues = [0.01, 0.02]').replace(
+        '"X"', '"capture_time"\nvalues = [90, 120]')
+    assert {c.key for c in sweep_of(swapped).cases()} == {c.key for c in cases}
+    # ... but another base, strategy or value is another case
+    assert sweep_of(TINY.replace("III-C", "III-B")).cases()[0].key != cases[0].key
+    assert sweep_of(TINY.replace("0.01", "0.015")).cases()[0].key != cases[0].key
+
+
+def test_grid_and_random_axes():
+    text = ('[sweep]\nbase = "paper:III-C"\nseed = 7\n[[sweep.axes]]\nfield = "object.spin_rate"\n'
+            'grid = { start = 0.0, stop = 0.04, num = 5 }\n[[sweep.axes]]\nfield = "capture_time"\n'
+            'random = { low = 60.0, high = 180.0, count = 3 }\n')
+    sweep = sweep_of(text)
+    assert sweep.axes[0].values == (0.0, 0.01, 0.02, 0.03, 0.04)  # rounded: not 0.030000000000000002
+    drawn = sweep.axes[1].values
+    assert len(drawn) == 3 and all(60 <= v < 180 for v in drawn)
+    assert sweep_of(text).axes[1].values == drawn
+    assert sweep_of(text.replace("seed = 7", "seed = 8")).axes[1].values != drawn
+
+
+def test_capture_time_scales_the_scenario_and_the_strategies():
+    scenario = case_scenario("paper:III-C", (("capture_time", 90.0),))
+    assert scenario.duration == 90.0
+    b = strategy_scenario("B", scenario, 90.0)
+    assert b.duration == 90.0 and b.segments[0].via[0].time == 45.0
+    assert [s.duration for s in strategy_scenario("C", scenario, 90.0).segments] == [30.0, 30.0, 30.0]
+
+
+def test_strategies_capture_at_the_case_s_object_velocity(paper_backend):
+    """On the paper's III-C the sweep's strategy is optimal.strategy_plan exactly; with another
+    spin rate its end-effectors end at that rate's grapple velocity (strategy_plan keeps 0.02's)."""
+    base = case_scenario("paper:III-C", ())
+    ours = _plan(strategy_scenario("A", base), paper_backend)
+    assert np.array_equal(ours.q, strategy_plan("A", base, paper_backend).q)
+    slow = case_scenario("paper:III-C", (("object.spin_rate", 0.01),))
+    end = _plan(strategy_scenario("A", slow), paper_backend).xdot_h[-1]
+    assert end[0] == pytest.approx(slow.object.grapple_velocity(0)[0], abs=1e-9)  # -0.005 m/s, not -0.01
+    assert end[3] == pytest.approx(slow.object.grapple_velocity(1)[0], abs=1e-9)
+
+
+# ---------------------------------------------------------------- running
+
+def test_the_tiny_sweep_on_a_process_pool(tiny_run):
+    rows = table(tiny_run.table)
+    assert len(rows) == 8 and tiny_run.computed == 8 and tiny_run.reused == 0
+    assert rows == list(tiny_run.rows)
+    assert [(r["object.spin_rate"], r["capture_time"], r["strategy"]) for r in rows] == [
+        (s, t, k) for s in ("0.01", "0.02") for t in ("90.0", "120.0") for k in ("baseline", "A")]
+    # the paper's III-C: the baseline stops singular at t = 62.1 s; strategy A captures
+    by = {(r["object.spin_rate"], r["capture_time"], r["strategy"]): r for r in rows}
+    baseline, a = by["0.02", "120.0", "baseline"], by["0.02", "120.0", "A"]
+    assert baseline["success"] == "false" and baseline["status"] == "singular" and baseline["stop_reason"] == "singular"
+    assert float(baseline["stop_time_s"]) == pytest.approx(62.1, abs=0.05)
+    assert math.isnan(float(baseline["energy"]))
+    assert a["success"] == "true" and a["status"] == "ok" and float(a["energy"]) == pytest.approx(0.0399, abs=1e-4)
+    assert a["collision_free"] == "false"  # arm 1 passes through the object, as in the paper's IV-A
+    assert all(math.isnan(float(r["max_omega_base"])) for r in rows)  # not simulated
+    assert len(read_results(tiny_run.results, sweep_of(TINY).columns)) == 8
+
+
+def test_dask_gives_the_same_table(tiny_run, tmp_path):
+    pytest.importorskip("distributed")
+    with dask_executor("local", workers=2) as executor:
+        run = run_sweep(sweep_of(TINY), tmp_path, executor=executor, progress=False)
+    assert without_runtime(table(run.table)) == without_runtime(table(tiny_run.table))
+
+
+def test_an_interrupted_sweep_resumes_without_recomputing(tiny_run, tmp_path):
+    """A run killed after three rows and in the middle of the fourth: the rerun computes the
+    other five, rewrites the broken line, and gives the same table."""
+    lines = tiny_run.results.read_bytes().splitlines(keepends=True)
+    (tmp_path / RESULTS_NAME).write_bytes(b"".join(lines[:4]) + lines[4][:40])
+    executor = CountingExecutor()
+    run = run_sweep(sweep_of(TINY), tmp_path, executor=executor, progress=False)
+    assert len(executor.submitted) == 5 and (run.computed, run.reused) == (5, 3)
+    finished = {line.split(b",")[-1].strip().decode() for line in lines[1:4]}
+    assert finished.isdisjoint(c.key for c in executor.submitted)
+    assert without_runtime(run.rows) == without_runtime(table(tiny_run.table))
+    assert len(read_results(tmp_path / RESULTS_NAME, sweep_of(TINY).columns)) == 8
+    assert (tmp_path / RESULTS_NAME).read_bytes().count(b"\n") == 9  # header + 8 whole lines
+    again = CountingExecutor()
+    assert run_sweep(sweep_of(TINY), tmp_path, executor=again, progress=False).reused == 8 and not again.submitted
+
+
+def test_results_of_another_sweep_are_refused(tiny_run, tmp_path):
+    (tmp_path / RESULTS_NAME).write_bytes(tiny_run.results.read_bytes())
+    one_axis = '[sweep]\nbase = "paper:III-C"\n' + GOOD_AXIS
+    with pytest.raises(ResultFileError, match="columns"):
+        run_sweep(sweep_of(one_axis), tmp_path, executor=CountingExecutor(), progress=False)
+
+
+def test_a_failing_case_is_a_row():
+    """A case whose scenario cannot be built (the field was valid for the checked values only)."""
+    case = sweep_of(TINY).cases()[0]
+    broken = type(case)(case.base, case.reference, (("object.radius", -1.0),), "baseline")
+    row = run_case(broken)
+    assert row["success"] is False and row["status"].startswith("error: object.radius: must be positive")
+    assert row["key"] == broken.key and row["runtime_s"] >= 0
+
+
+def test_simulate_records_the_base_rate():
+    sweep = sweep_of(TINY.replace('strategies = ["baseline", "A"]', 'strategies = ["A"]\nsimulate = true'))
+    row = run_case(sweep.cases()[0])  # strategy A at 0.01 rad/s, 90 s, under the scenario's PD law
+    assert row["success"] and 0 < row["max_omega_base"] < 1e-3
+
+
+def _backend_builds(cases) -> tuple[int, int]:
+    """In a worker: run ``cases`` from an empty backend cache; (builds, reuses)."""
+    worker_backend.cache_clear()
+    for case in cases:
+        run_case(case)
+    info = worker_backend.cache_info()
+    return info.misses, info.hits
+
+
+def test_a_worker_builds_the_model_once():
+    with ProcessPoolExecutor(1) as executor:
+        assert executor.submit(_backend_builds, sweep_of(TINY).cases()[:3]).result() == (1, 2)
+
+
+def test_envelope_figure_and_summary(tiny_run, tmp_path):
+    path = envelope_figure(tiny_run.rows, tmp_path / "envelope.png")
+    assert path.read_bytes().startswith(PNG) and path.stat().st_size > 10_000
+    assert [p.name for p in tmp_path.iterdir()] == ["envelope.png"]  # no temporary file left
+    one_axis = envelope_figure([r for r in tiny_run.rows if r["capture_time"] == "120.0"], tmp_path / "strip.png",
+                               x="object.spin_rate", y=None)
+    assert one_axis.read_bytes().startswith(PNG)
+    lines = strategy_summary(tiny_run.rows, ("baseline", "A"))
+    assert lines[0].startswith("baseline: 4 cases, 3 succeeded") and lines[1].startswith("A: 4 cases, 4 succeeded")
+
+
+def test_the_sweep_command(tmp_path, capsys):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    code = main(["sweep", str(tmp_path / "tiny.toml"), "--strategies", "baseline", "--workers", "1",
+                 "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "baseline: 4 cases, 3 succeeded" in out and f"table: {tmp_path / 'out' / 'table.csv'}" in out
+    assert (tmp_path / "out" / "envelope.png").read_bytes().startswith(PNG)
+    assert main(["sweep", str(tmp_path / "tiny.toml"), "--strategies", "D"]) == 2
+    assert "--strategies[0]: must be one of" in capsys.readouterr().err
+
+
+def test_dask_missing_says_what_to_install(monkeypatch, tmp_path, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    (tmp_path / "tiny.toml").write_text(TINY)
+    assert main(["sweep", str(tmp_path / "tiny.toml"), "--dask", "local", "--out", str(tmp_path / "out")]) == 2
+    assert 'pip install "rlplan[sweep]"' in capsys.readouterr().err
