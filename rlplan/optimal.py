@@ -51,7 +51,7 @@ import math
 import signal
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
@@ -700,13 +700,13 @@ def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: in
 
 
 def strategy_plan(name: str, scenario: Scenario, backend: Backend) -> Plan:
-    """The paper's strategy A, B or C on this scenario's robot, start and object (IV-A/B/C)."""
-    from .scenario import load_scenario
+    """The paper's strategy A, B or C (IV-A/B/C) on this scenario's robot, start and object, its
+    capture targets those of this scenario's object (``sweep.strategy_scenario``)."""
+    from .sweep import strategy_scenario
 
-    case = {"A": "IV-A", "B": "IV-B", "C": "IV-C"}[name]
-    base = load_scenario(f"paper:{case}")
-    strategy = replace(base, robot=scenario.robot, object=scenario.object, q0=scenario.q0)
-    return plan_segments(backend, strategy.robot.parameters(), strategy.q0, strategy.segments, strategy.planner)
+    strategy = strategy_scenario(name, scenario)
+    return plan_segments(backend, strategy.robot.parameters(), strategy.q0, strategy.segments, strategy.planner,
+                         scenario_hash=strategy.hash)
 
 
 def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible) -> int:

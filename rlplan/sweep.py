@@ -17,9 +17,9 @@ A sweep is a TOML file with one ``[sweep]`` table::
 The cases are the cartesian product of the axes times the strategies:
 
 - "baseline": the base scenario's own segments;
-- "A", "B", "C": the paper's strategies on the case's robot, start and object, as
-  ``optimal.strategy_plan`` plans them but with capture targets of the case's spin rate
-  (``strategy_scenario``);
+- "A", "B", "C": the paper's strategies on the case's robot, start and object, with the
+  capture targets of the case's spin rate (``strategy_scenario``, which
+  ``optimal.strategy_plan`` plans);
 - "optimal": ``optimal.optimize`` with 12 intervals, warm-started from strategy C.
 
 ``capture_time`` scales every segment's duration and via-point times proportionally, the
@@ -349,9 +349,8 @@ def case_scenario(reference: str, assignments: Iterable[tuple[str, object]]) -> 
 def strategy_scenario(name: str, scenario: Scenario, capture: float | None = None) -> Scenario:
     """Strategy A, B or C's segments on ``scenario``'s robot, start, object, planner and control.
 
-    Unlike ``optimal.strategy_plan``, which keeps the paper case's capture targets (parsed
-    with the paper's 0.02 rad/s), the segments are parsed again with this scenario's object.
-    A spin-rate axis therefore moves the grapple velocities of the strategies too."""
+    The segments are parsed again with this scenario's object, not kept from the paper case
+    (parsed with its 0.02 rad/s): a spin-rate axis moves the strategies' grapple velocities too."""
     document, label = read_document("paper")
     resolved = resolve_document(document, STRATEGY_CASES[name])
     resolved.setdefault("name", label)

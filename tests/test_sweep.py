@@ -16,6 +16,8 @@ import pytest
 from rlplan.cli import main
 from rlplan.errors import ResultFileError, ScenarioError
 from rlplan.optimal import strategy_plan
+from rlplan.planner import plan_segments
+from rlplan.scenario import load_scenario
 from rlplan.sweep import (RESULTS_NAME, _plan, case_scenario, dask_executor, envelope_figure, load_sweep, parse_sweep,
                           read_results, run_case, run_sweep, strategy_scenario, strategy_summary, worker_backend)
 
@@ -195,11 +197,15 @@ def test_capture_time_scales_the_scenario_and_the_strategies():
 
 
 def test_strategies_capture_at_the_case_s_object_velocity(paper_backend):
-    """On the paper's III-C the sweep's strategy is optimal.strategy_plan exactly; with another
-    spin rate its end-effectors end at that rate's grapple velocity (strategy_plan keeps 0.02's)."""
+    """On the paper's III-C (the same robot, start and object as IV-A) strategy A is the paper's
+    IV-A plan exactly; with another spin rate its end-effectors end at that rate's grapple
+    velocity, not at the paper's 0.02 rad/s one."""
     base = case_scenario("paper:III-C", ())
     ours = _plan(strategy_scenario("A", base), paper_backend)
     assert np.array_equal(ours.q, strategy_plan("A", base, paper_backend).q)
+    iv_a = load_scenario("paper:IV-A")
+    paper = plan_segments(paper_backend, iv_a.robot.parameters(), iv_a.q0, iv_a.segments, iv_a.planner)
+    assert np.array_equal(ours.q, paper.q)
     slow = case_scenario("paper:III-C", (("object.spin_rate", 0.01),))
     end = _plan(strategy_scenario("A", slow), paper_backend).xdot_h[-1]
     assert end[0] == pytest.approx(slow.object.grapple_velocity(0)[0], abs=1e-9)  # -0.005 m/s, not -0.01
