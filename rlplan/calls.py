@@ -42,6 +42,10 @@ class Buffered:
         """Evaluate on whatever the buffer points at."""
         self._trigger()
 
+    def restore(self) -> None:
+        """Point the buffer back at the wrapper's own arrays (after ``bind``)."""
+        self.bind(self._in, self._out)
+
     def __call__(self, *args) -> list[np.ndarray]:
         for target, value in zip(self._in, args):
             value = np.asarray(value, dtype=float)
@@ -98,5 +102,5 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
                       [o[b * width * per[j] : (b + 1) * width * per[j]] for j, o in enumerate(outs)])
             call.run()
     finally:
-        call.bind(call._in, call._out)  # back to the wrapper's own arrays
+        call.restore()
     return [o[: M * per[j]].T for j, o in enumerate(outs)]

@@ -31,7 +31,13 @@ TAG = structure_tag(STRUCTURE)
 CC = find_compiler()
 ROLES = ("inertia", "velocity_terms", "jacobians", "forward_dynamics", "inverse_dynamics", "momentum", "observe")
 
-pytestmark = pytest.mark.skipif(CC is None, reason="needs a C compiler")
+
+
+@pytest.fixture(autouse=True)
+def _a_compiler():
+    """These tests build libraries: without a C compiler they fail, saying so, rather than skip."""
+    if CC is None:
+        pytest.fail("the code-generation tests need a C compiler: install gcc or cc, or set $CC")
 
 
 def sha256(path: Path) -> str:

@@ -233,7 +233,6 @@ def test_the_tiny_sweep_on_a_process_pool(tiny_run):
 
 
 def test_dask_gives_the_same_table(tiny_run, tmp_path):
-    pytest.importorskip("distributed")
     with dask_executor("local", workers=2) as executor:
         run = run_sweep(sweep_of(TINY), tmp_path, executor=executor, progress=False)
     assert without_runtime(table(run.table)) == without_runtime(table(tiny_run.table))
