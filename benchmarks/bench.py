@@ -734,6 +734,23 @@ def step_inputs(scenario, backend: Backend):
     return p, q, mask_t, w_t, mask_j, w_j
 
 
+def c_call(functions: dict, role: str, *inputs) -> CCall:
+    """A C-loop call of ``functions[role]`` on these inputs."""
+    fn = functions[role]
+    shapes = [(fn.size1_in(i), fn.size2_in(i)) for i in range(fn.n_in())]
+    data = [np.reshape(np.asarray(x, float), shape, order="F") for x, shape in zip(inputs, shapes)]
+    return CCall(role, fn.name(), data, shapes, [fn.nnz_out(j) for j in range(fn.n_out())])
+
+
+def c_chunk_call(functions: dict, level_role: str, rate_role: str, y0, w, C, h) -> CCall:
+    """A C-loop call of an integration chunk: CHUNK_STEPS steps of ``h`` from ``y0``, constant input."""
+    rate = functions[rate_role]
+    k1 = np.asarray(rate(y0, w, C)[0]).ravel()
+    stages = functions[level_role].size1_in(2) // len(w)
+    W = np.repeat(np.tile(w, stages)[:, None], CHUNK_STEPS, axis=1)
+    return c_call(functions, level_role, y0, k1, W, np.repeat(np.asarray(C)[:, None], CHUNK_STEPS, axis=1), np.full((1, CHUNK_STEPS), h))
+
+
 def harness_cases(scenario, backend: Backend) -> tuple[list[CCase], dict]:
     """The C-loop cases: section 1's two items, the chunks, and section 5's functions."""
     p, q, mask_t, w_t, mask_j, w_j = step_inputs(scenario, backend)
@@ -746,17 +763,10 @@ def harness_cases(scenario, backend: Backend) -> tuple[list[CCase], dict]:
     y = np.concatenate([q, qdot])
 
     def call(role, *inputs):
-        fn = f[role]
-        shapes = [(fn.size1_in(i), fn.size2_in(i)) for i in range(fn.n_in())]
-        data = [np.reshape(np.asarray(x, float), shape, order="F") for x, shape in zip(inputs, shapes)]
-        return CCall(role, fn.name(), data, shapes, [fn.nnz_out(j) for j in range(fn.n_out())])
+        return c_call(f, role, *inputs)
 
     def chunk_call(level_role, rate_role, y0, w, C, h):
-        rate = f[rate_role]
-        k1 = np.asarray(rate(y0, w, C)[0]).ravel()
-        stages = f[level_role].size1_in(2) // len(w)
-        W = np.repeat(np.tile(w, stages)[:, None], CHUNK_STEPS, axis=1)
-        return call(level_role, y0, k1, W, np.repeat(np.asarray(C)[:, None], CHUNK_STEPS, axis=1), np.full((1, CHUNK_STEPS), h))
+        return c_chunk_call(f, level_role, rate_role, y0, w, C, h)
 
     calls = {
         "task_rate": call("task_rate", q, w_t, C_t),

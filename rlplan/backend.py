@@ -27,7 +27,8 @@ import casadi as ca
 
 from .errors import BuildError
 from .functions import build_functions
-from .model import structure_tag
+from .model import kinematics_of, structure_tag
+from .spatial_robot import SpatialStructure
 
 log = logging.getLogger("rlplan")
 
@@ -46,7 +47,7 @@ class BackendWarning(UserWarning):
 class Backend:
     """The functions of one structure and how they are evaluated (``kind``: compiled | casadi)."""
 
-    structure: tuple[int, ...]
+    structure: tuple[int, ...] | SpatialStructure
     kind: str
     functions: dict[str, ca.Function] = field(repr=False)
     library: Path | None = None
@@ -185,7 +186,7 @@ def _compile(source: Path, library: Path, cc: str) -> None:
         raise BuildError(f"compiling {source.name} with {cc!r} failed:\n{out.stderr[-2000:]}")
 
 
-def build_library(structure: tuple[int, ...], cache_dir: Path, cc: str, force: bool = False) -> tuple[Path, dict[str, ca.Function], str]:
+def build_library(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path, cc: str, force: bool = False) -> tuple[Path, dict[str, ca.Function], str]:
     """Generate, compile and install the library of ``structure``; reuse it when the key matches
     (unless ``force``)."""
     functions = build_functions(structure)
@@ -205,6 +206,7 @@ def build_library(structure: tuple[int, ...], cache_dir: Path, cc: str, force: b
         manifest = {
             "key": key,
             "structure": list(structure),
+            "kinematics": kinematics_of(structure).__name__,
             "casadi": ca.__version__,
             "compiler": compiler_identity(cc),
             "cflags": list(CFLAGS),
@@ -249,7 +251,7 @@ def _warn_once(message: str) -> None:
     warnings.warn(message, BackendWarning, stacklevel=3)
 
 
-def load_backend(structure: tuple[int, ...], prefer: str = "auto", cache_dir: Path | None = None) -> Backend:
+def load_backend(structure: tuple[int, ...] | SpatialStructure, prefer: str = "auto", cache_dir: Path | None = None) -> Backend:
     """The model functions of ``structure``: compiled when a C compiler works, else in process.
 
     ``prefer``: "auto" (compiled with fallback), "compiled" (raise BuildError if impossible) or
@@ -257,14 +259,20 @@ def load_backend(structure: tuple[int, ...], prefer: str = "auto", cache_dir: Pa
     """
     if prefer not in ("auto", COMPILED, CASADI):
         raise ValueError(f"prefer must be 'auto', 'compiled' or 'casadi', got {prefer!r}")
-    structure = tuple(int(n) for n in structure)
+    structure = normalized_structure(structure)
     if prefer == CASADI:
         return Backend(structure, CASADI, build_functions(structure))
     return _load_compiled(structure, prefer, Path(cache_dir) if cache_dir else default_cache_dir())
 
 
+def normalized_structure(structure) -> tuple[int, ...] | SpatialStructure:
+    """A planar structure as a tuple of ints (so (3, 3) and [3, 3] share a cache entry); a
+    SpatialStructure as it is."""
+    return structure if isinstance(structure, SpatialStructure) else tuple(int(n) for n in structure)
+
+
 @lru_cache(maxsize=16)
-def _load_compiled(structure: tuple[int, ...], prefer: str, cache_dir: Path) -> Backend:
+def _load_compiled(structure: tuple[int, ...] | SpatialStructure, prefer: str, cache_dir: Path) -> Backend:
     cc = find_compiler()
     try:
         if cc is None:
@@ -287,7 +295,7 @@ class Generated:
     reused: bool
 
 
-def generate(structure: tuple[int, ...], cache_dir: Path | None = None, force: bool = False) -> Generated:
+def generate(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path | None = None, force: bool = False) -> Generated:
     """Generate and compile the C functions of ``structure`` (the ``codegen`` step).
 
     Reuses a current build unless ``force``; raises BuildError when no compiler works.
@@ -299,10 +307,11 @@ def generate(structure: tuple[int, ...], cache_dir: Path | None = None, force: b
     if cc is None:
         raise BuildError(f"{no_compiler_reason()}: code generation needs one")
     started = time.perf_counter()
-    functions = build_functions(tuple(structure))
+    structure = normalized_structure(structure)
+    functions = build_functions(structure)
     key = cache_key(functions, cc)
-    reused = not force and _load_folder(cache_dir / f"{structure_tag(tuple(structure))}-{key[:16]}", key,
+    reused = not force and _load_folder(cache_dir / f"{structure_tag(structure)}-{key[:16]}", key,
                                         {r: f.name() for r, f in functions.items()}) is not None
-    folder, _, _ = build_library(tuple(structure), cache_dir, cc, force=force)
+    folder, _, _ = build_library(structure, cache_dir, cc, force=force)
     _load_compiled.cache_clear()
     return Generated(folder, time.perf_counter() - started, reused)

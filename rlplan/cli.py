@@ -409,7 +409,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("sweep", parents=[common], help="plan a grid of scenario variants with several strategies (resumable)")
-    p.add_argument("sweep", help="a sweep file, e.g. rlplan/data/sweep-iii-c.toml")
+    p.add_argument("sweep", help="a sweep file, or a shipped sweep's name: sweep-iii-c")
     p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS, or 'local' for a local cluster")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     p.add_argument("--out", help="output folder (default: results/<sweep name>); a rerun resumes there")

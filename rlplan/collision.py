@@ -153,5 +153,5 @@ def clearances(plan, scenario, backend=None, tolerance: float = 1e-6) -> Clearan
     base_each = segment_box_clearance(a_base, b_base, half)
     base = base_each.min(axis=1)
     for i in range(len(links)):
-        contacts += _spans(plan.t, base_each[:, i], f"arm{owner[i] + 1} link / base", tolerance)
+        contacts += _spans(plan.t, base_each[:, i], f"arm{owner[i] + 1} link {i + 1 - owner.index(owner[i])} / base", tolerance)
     return Clearances(plan.t, obj, per_arm, arms, base, tuple(contacts))

@@ -10,18 +10,19 @@ from functools import lru_cache
 
 import casadi as ca
 
-from . import planar as kin
 from .integration import DOPRI5, chunk, rk_step
 from .model import (
     abs_det_from_qr,
     base_rates,
     expressions,
+    kinematics_of,
     partitioned_rates,
     singularity_index,
     split_base,
     structure_tag,
     velocity_terms,
 )
+from .spatial_robot import SpatialStructure
 
 #: steps per generated integration chunk; longer runs call a chunk repeatedly
 CHUNK_STEPS = 250
@@ -32,25 +33,31 @@ def _fn(name: str, inputs: dict, outputs: dict) -> ca.Function:
     return ca.Function(name, list(inputs.values()), list(outputs.values()), list(inputs), list(outputs), {"cse": True})
 
 
-def _arm_blocks(J_g: ca.SX, structure: tuple[int, ...]) -> list[ca.SX]:
+def _arm_blocks(J_g: ca.SX, structure: tuple[int, ...] | SpatialStructure) -> list[ca.SX]:
     """Each arm's own block J_gk of the generalized Jacobian (eq 5, 6)."""
+    task_dim = kinematics_of(structure).TASK_DIM
     blocks, row, col = [], 0, 0
     for count in structure:
-        blocks.append(J_g[row : row + kin.TASK_DIM, col : col + count])
-        row += kin.TASK_DIM
+        blocks.append(J_g[row : row + task_dim, col : col + count])
+        row += task_dim
         col += count
     return blocks
 
 
 @lru_cache(maxsize=16)
-def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
-    """Every function rlplan evaluates for this structure, keyed by role."""
+def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, ca.Function]:
+    """Every function rlplan evaluates for this structure, keyed by role.
+
+    Rates that are integrated (``*_rate``: the planners' and the simulator's) give qdot, the
+    rate of q; with the spatial kinematics that is not v (it holds the base quaternion's rate).
+    """
+    kin = kinematics_of(structure)
     ex = expressions(structure)
     q, v, p = ex.sym.q, ex.sym.v, ex.sym.p
     n = sum(structure)
     N = kin.TASK_DIM * len(structure)
     nb = kin.BASE_DOF
-    H_b, H_bm, H_m = split_base(ex.H)
+    H_b, H_bm, H_m = split_base(ex.H, kin)
     c = velocity_terms(q, v, p, structure)
     tau = ca.SX.sym("tau", n)
     F_h = ca.SX.sym("F_h", N)
@@ -102,7 +109,8 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
             Q, R = ex.J_g_qr
             phi_dot = ca.solve(R, Q.T @ xdot)
             phi_dot = phi_dot - ex.Htilde_bm.T @ ca.solve(ex.Htilde_bm @ ex.Htilde_bm.T, ex.Htilde_bm @ phi_dot)
-        qdot = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
+        v_plan = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
+        qdot = kin.configuration_rate(q, v_plan)
         return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
 
     planners = {"joint": rate_function(f"{tag}_joint_rate", ex.Htilde_bm, mask_j, n)}
@@ -135,7 +143,8 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
         rate = f[f"{level}_rate"]
         qq, ww, CC = (ca.SX.sym(rate.name_in(i), rate.size_in(i)) for i in range(3))
         qdot_, S_ = rate(qq, ww, CC)
-        seen = f["observe"].call({"q": qq, "v": qdot_, "p": CC[CC.shape[0] - p.shape[0] :]})
+        v_ = kin.velocity_of_rate(qq, qdot_)
+        seen = f["observe"].call({"q": qq, "v": v_, "p": CC[CC.shape[0] - p.shape[0] :]})
         f[f"{level}_output"] = _fn(f"{tag}_{level}_output", {"q": qq, "w": ww, "C": CC}, {"qdot": qdot_, "S": S_, **seen})
     f["singularity"] = _fn(f"{tag}_singularity", {"q": q, "mask_task": mask_t, "mask_joint": mask_j, "p": p}, indices)
 
@@ -143,7 +152,7 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
     # constants [K_p; K_d; feedforward flag; p]
     q_d, qd_d, qdd_d = (ca.SX.sym(s, n) for s in ("phi_d", "phi_dot_d", "phi_ddot_d"))
     K_p, K_d, feedforward = ca.SX.sym("K_p", n), ca.SX.sym("K_d", n), ca.SX.sym("feedforward")
-    phi, phi_dot = q[nb:], v[nb:]
+    phi, phi_dot = q[kin.BASE_CONFIGURATION_DOF :], v[nb:]
     error, error_dot = q_d - phi, qd_d - phi_dot
     pd = K_p * error + K_d * error_dot  # eq 13
     tau_ct = ca.substitute(tau_id, a, qdd_d + pd)  # inverse dynamics feed-forward plus PD
@@ -154,7 +163,7 @@ def build_functions(structure: tuple[int, ...]) -> dict[str, ca.Function]:
     sim_rate = _fn(
         f"{tag}_sim_rate",
         {"y": ca.vertcat(q, v), "w": ca.vertcat(q_d, qd_d, qdd_d), "C": ca.vertcat(K_p, K_d, feedforward, p)},
-        {"ydot": ca.vertcat(v, vdot_closed), "tau": tau_cmd},
+        {"ydot": ca.vertcat(kin.configuration_rate(q, v), vdot_closed), "tau": tau_cmd},
     )
     f["sim_rate"] = sim_rate
     f["sim_chunk"] = chunk(rk_step(DOPRI5, sim_rate, f"{tag}_sim_rk"), CHUNK_STEPS, f"{tag}_sim_chunk")

@@ -1,8 +1,12 @@
 r"""The symbolic floating-base model (CasADi SX), derived once per robot structure.
 
 Every quantity is a ``casadi.Function`` of the configuration ``q``, the velocity ``v`` and the
-robot parameters ``p`` (``Robot.parameters()``). Symbol table (planar sizes; k arms, n joints,
-N = 3k task coordinates):
+robot parameters ``p`` (``Robot.parameters()``). The structure's type chooses the kinematics
+(``kinematics_of``): a tuple of link counts is a planar robot (``rlplan.planar``), a
+``SpatialStructure`` a spatial one (``rlplan.spatial``); everything below is derived from
+either by the same code. Symbol table (planar sizes; k arms, n joints, N = 3k task
+coordinates; in 3-D the base blocks are 6 x 6, Htilde_bm has 3 rows, N = 6k and x_h holds 12
+entries per arm, see ``rlplan.spatial``):
 
 ==================  =====================  ==========  ==================================================  ========
 paper               code                   shape       meaning                                             equation
@@ -31,11 +35,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from types import ModuleType
 
 import casadi as ca
 
-from . import planar as kin
-from .robot import n_parameters
+from . import planar, spatial
+from .spatial_robot import SpatialStructure
 
 #: (paper symbol, code name, function that outputs it, equation)
 SYMBOLS = (
@@ -54,9 +59,14 @@ SYMBOLS = (
 )
 
 
-def structure_tag(structure: tuple[int, ...]) -> str:
-    """A C-identifier-safe name of a structure, e.g. (3, 3) -> 'p2_a3_3'."""
-    return "p2_a" + "_".join(str(n) for n in structure)
+def kinematics_of(structure: tuple[int, ...] | SpatialStructure) -> ModuleType:
+    """The kinematics module of a structure: ``spatial`` for a SpatialStructure, else ``planar``."""
+    return spatial if isinstance(structure, SpatialStructure) else planar
+
+
+def structure_tag(structure: tuple[int, ...] | SpatialStructure) -> str:
+    """A C-identifier-safe name of a structure, e.g. (3, 3) -> 'p2_a3_3', spatial (7, 7) -> 's3_a7_7'."""
+    return f"{kinematics_of(structure).TAG_PREFIX}_a" + "_".join(str(n) for n in structure)
 
 
 @dataclass(frozen=True)
@@ -66,56 +76,68 @@ class Symbols:
     p: ca.SX
 
 
-def make_symbols(structure: tuple[int, ...]) -> Symbols:
-    n = sum(structure)
+def make_symbols(structure: tuple[int, ...] | SpatialStructure) -> Symbols:
+    kin, n = kinematics_of(structure), sum(structure)
     return Symbols(
-        q=ca.SX.sym("q", kin.BASE_DOF + n),
+        q=ca.SX.sym("q", kin.BASE_CONFIGURATION_DOF + n),
         v=ca.SX.sym("v", kin.BASE_DOF + n),
-        p=ca.SX.sym("p", n_parameters(structure)),
+        p=ca.SX.sym("p", kin.n_parameters(structure)),
     )
 
 
-def mass_matrix(q: ca.SX, p: ca.SX, structure: tuple[int, ...]) -> ca.SX:
-    """H (eq 1): sum over bodies of m J_v^T J_v + I J_omega^T J_omega."""
+def _is_tensor(inertia: ca.SX) -> bool:
+    """A spatial body's inertia is a 3 x 3 tensor; a planar one's the scalar I_zz."""
+    return inertia.shape != (1, 1)
+
+
+def mass_matrix(q: ca.SX, p: ca.SX, structure: tuple[int, ...] | SpatialStructure) -> ca.SX:
+    """H (eq 1): sum over bodies of m J_v^T J_v + J_omega^T I J_omega (I a scalar in the plane)."""
+    kin = kinematics_of(structure)
     H = 0
     for body in kin.bodies(q, p, structure):
         J_v, J_w = kin.body_jacobians(body, q)
-        H += body.mass * (J_v.T @ J_v) + body.inertia * (J_w.T @ J_w)
+        rotational = J_w.T @ (body.inertia @ J_w) if _is_tensor(body.inertia) else body.inertia * (J_w.T @ J_w)
+        H += body.mass * (J_v.T @ J_v) + rotational
     return H
 
 
-def split_base(M: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """(H_b, H_bm, H_m) blocks of the mass matrix (eq 1)."""
+def split_base(M: ca.SX, kin: ModuleType) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(H_b, H_bm, H_m) blocks of the mass matrix (eq 1); ``kin`` the structure's kinematics."""
     b = kin.BASE_DOF
     return M[:b, :b], M[:b, b:], M[b:, b:]
 
 
-def velocity_terms(q: ca.SX, v: ca.SX, p: ca.SX, structure: tuple[int, ...]) -> ca.SX:
-    """c(q, v) (eq 1): sum over bodies of m J_v^T (Jdot_v v).
+def velocity_terms(q: ca.SX, v: ca.SX, p: ca.SX, structure: tuple[int, ...] | SpatialStructure) -> ca.SX:
+    """c(q, v) (eq 1): sum over bodies of m J_v^T (Jdot_v v) + J_omega^T (I Jdot_omega v + omega x I omega).
 
-    In the plane a body's angular velocity is a sum of rates, so Jdot_omega = 0 and there is
-    no gyroscopic term; Jdot_v v is the CoM's velocity-dependent acceleration, a directional
-    derivative (six times fewer instructions than differentiating H).
+    The Newton-Euler equations of each body projected on v. Jdot v is a directional derivative
+    along qdot (six times fewer instructions than differentiating H). In the plane a body's
+    angular velocity is a sum of rates, so Jdot_omega = 0 and omega x I omega = 0: no
+    gyroscopic term, and the planar graph has none.
     """
-    assert kin.VELOCITY_IS_QDOT
+    kin = kinematics_of(structure)
+    qdot = kin.configuration_rate(q, v)
     c = 0
     for body in kin.bodies(q, p, structure):
-        J_v, _ = kin.body_jacobians(body, q)
-        c += body.mass * (J_v.T @ ca.jtimes(J_v @ v, q, v))
+        J_v, J_w = kin.body_jacobians(body, q)
+        c += body.mass * (J_v.T @ ca.jtimes(J_v @ v, q, qdot))
+        if _is_tensor(body.inertia):
+            omega = J_w @ v
+            c += J_w.T @ (body.inertia @ ca.jtimes(omega, q, qdot) + ca.cross(omega, body.inertia @ omega))
     return c
 
 
-def generalized_jacobian(H: ca.SX, J: ca.SX) -> ca.SX:
+def generalized_jacobian(H: ca.SX, J: ca.SX, kin: ModuleType) -> ca.SX:
     """J_g = J_m - J_b H_b^-1 H_bm (eq 5, 6, 8), with the coupling blocks' minus sign (NOTES)."""
-    H_b, H_bm, _ = split_base(H)
+    H_b, H_bm, _ = split_base(H, kin)
     b = kin.BASE_DOF
     J_b, J_m = J[:, :b], J[:, b:]
     return J_m - J_b @ ca.solve(H_b, H_bm)
 
 
-def reaction_rows(H: ca.SX) -> ca.SX:
+def reaction_rows(H: ca.SX, kin: ModuleType) -> ca.SX:
     """Htilde_bm = H_bmomega - H_bc H_bv^-1 H_bmv (eq 3b, read as in NOTES)."""
-    H_b, H_bm, _ = split_base(H)
+    H_b, H_bm, _ = split_base(H, kin)
     lin = kin.LINEAR_DIM
     H_bv, H_bc = H_b[:lin, :lin], H_b[lin:, :lin]
     H_bmv, H_bmw = H_bm[:lin, :], H_bm[lin:, :]
@@ -188,7 +210,8 @@ def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX) -> tuple[c
 
 def base_rates(H: ca.SX, phi_dot: ca.SX) -> ca.SX:
     """Base twist from zero total momentum: H_b v_b + H_bm phi_dot = 0 (eq 1, free floating)."""
-    H_b, H_bm, _ = split_base(H)
+    b = H.shape[0] - phi_dot.shape[0]  # the base's share of v: 3 in the plane, 6 in 3-D
+    H_b, H_bm = H[:b, :b], H[:b, b:]
     return -ca.solve(H_b, H_bm @ phi_dot)
 
 
@@ -196,7 +219,7 @@ def base_rates(H: ca.SX, phi_dot: ca.SX) -> ca.SX:
 class Expressions:
     """Every derived quantity as an SX expression in (q, v, p), shared by all functions."""
 
-    structure: tuple[int, ...]
+    structure: tuple[int, ...] | SpatialStructure
     sym: Symbols
     H: ca.SX
     J: ca.SX
@@ -209,12 +232,13 @@ class Expressions:
 
 
 @lru_cache(maxsize=32)
-def expressions(structure: tuple[int, ...]) -> Expressions:
+def expressions(structure: tuple[int, ...] | SpatialStructure) -> Expressions:
+    kin = kinematics_of(structure)
     sym = make_symbols(structure)
     H = mass_matrix(sym.q, sym.p, structure)
     J = kin.ee_twist_jacobian(sym.q, sym.p, structure)
-    J_g = generalized_jacobian(H, J)
-    Htilde_bm = reaction_rows(H)
+    J_g = generalized_jacobian(H, J, kin)
+    Htilde_bm = reaction_rows(H, kin)
     n, N = sum(structure), kin.TASK_DIM * len(structure)
     J_g_qr = ca.qr(J_g) if N == n else None
     Htilde_bh = task_rows(Htilde_bm, J_g, J_g_qr) if N >= n else None

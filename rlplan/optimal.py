@@ -19,9 +19,14 @@ integral ∫ φ̇ᵀ H_m φ̇ dt, and a wanted end-effector orientation at captu
 **Constraints.** At every node and at every interval's middle (the cubic Hermite midpoint):
 - S(H̃_bm^d) above a margin;
 - every link clear of the object and of the base (9 samples per link); the hand's last
-  ``tip_exclusion`` m may come within the margin of the object, which it grasps, but not into
-  it or the base;
+  ``tip_exclusion`` m, the end-effector point included, may come within the margin of the
+  object, which it grasps, but not into it or the base;
 - optionally, each arm's det J_gk keeping its start sign above a margin.
+
+If the verified plan still collides between those points, the NLP is solved again from its
+solution with the margins at every interval's quarter points, and then, while it collides,
+with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
+more solves at most). A refinement that fails leaves the last verified plan as the answer.
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -51,7 +56,7 @@ import math
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -60,13 +65,14 @@ import numpy as np
 from . import planar as kin
 from .backend import Backend, load_backend
 from .calls import map_columns
+from .collision import clearances
 from .coordinates import coordinate_names, mask_of
 from .errors import ScenarioError
 from .ik import arm_ik
 from .model import base_rates, partitioned_rates
 from .plan import Plan
 from .planner import SegmentSpec, plan_segments
-from .profiles import Quintic, QuinticSpline
+from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
 from .scenario import Scenario
 
@@ -77,7 +83,18 @@ TRANSLATIONS = ("x", "y")
 LINK_FRACTIONS = tuple(np.linspace(0.0, 1.0, 9))
 #: points in the hand's last stretch, which may come within the margin of the object (it grasps
 #: it) but not into it
-TIP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+TIP_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: solves after the first when its plan collides between the constraint points (see ``optimize``)
+REFINEMENTS = 3
+#: m added to a violated clearance beyond twice the depth found (``_backed_off``)
+BACK_OFF = 1e-3
+#: the name of the end-effector point's own clearance row: it touches the grapple point at capture
+END_EFFECTOR_CLEARANCE = "object clearance (end-effector)"
+#: the name of the rows of the rest of the hand's last stretch
+HAND_CLEARANCE = "object clearance (hand)"
+#: where inside an interval (fractions of it) the margins are imposed: the middle, and all
+#: three when a solution with the middles only collides between them
+CHECK_FRACTIONS = (0.25, 0.5, 0.75)
 
 
 @dataclass(frozen=True)
@@ -93,7 +110,7 @@ class OptimalOptions:
     not imposed); clearance : m between links and the object and the base (the last
     ``tip_exclusion`` m of each end-effector link are exempt from the object: it grasps it);
     objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt); orientation : {arm index:
-    angle (rad)} wanted at capture, weighted by ``orientation_weight``; max_time : IPOPT's
+    angle (rad)} wanted at capture, weighted by ``orientation_weight``; max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -177,11 +194,14 @@ class OptimalResult:
     min_S_J_g_arms_final: float = float("nan")
     min_S_J_g_arms: float = float("nan")
     min_clearance: float = float("nan")
+    #: further solves: with the margins at every quarter point, then with backed-off clearances
+    #: (the plans before collided between the constraint points)
+    refinements: int = 0
 
     def describe(self) -> str:
         if self.success:
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in "
-                    f"{self.solve_seconds:.2f} s ({self.intervals} intervals), min S {self.min_S:.4g}, "
+                    f"{self.solve_seconds:.2f} s ({self.intervals} intervals{f', {self.refinements} refinements' if self.refinements else ''}), min S {self.min_S:.4g}, "
                     f"clearance {self.min_clearance:.3f} m")
         worst = "; ".join(f"{v.name} by {v.worst:.3g} at {v.where}" for v in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
@@ -201,7 +221,7 @@ def _layout(structure: tuple[int, ...]) -> tuple[tuple[str, int], ...]:
     """The NLP parameter vector's parts, in order."""
     k, n = len(structure), sum(structure)
     return (("p", n_parameters(structure)), ("theta_b", 1), ("com", 2), ("h", 1), ("select", n), ("center", 2),
-            ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1),
+            ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("base_back_off", 1), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1),
             ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
             ("select_task", kin.TASK_DIM * k), ("mask", n))
 
@@ -295,14 +315,22 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
         keep += [column + j for j in range(per_link * count) if j != 0]
         column += per_link * count
     keep += list(range(column, column + tips.shape[1]))
+    # a backed-off base clearance (``_backed_off``) spares each arm's first link, which starts on the base
+    first_link = np.zeros(outside.numel())
+    column = 0
+    for count in structure:
+        first_link[column : column + per_link] = 1.0
+        column += per_link * count
+    base_clear = outside[keep] - P["base_back_off"] * ca.DM(1.0 - first_link[keep])
     J_g = symbolic["jacobians"](q, P["p"])[2]
     dets, column = [], 0
     for arm, count in enumerate(structure):
         dets.append(arm_block_det(J_g, arm, column, count))
         column += count
     dets = ca.vertcat(*dets)
-    margins = ca.vertcat(ca.dot(P["select"], Htilde_bm.T) ** 2, object_clear, outside[keep], P["sign_J"] * dets)
-    node_names = (("S(Htilde_bm^d) margin",) + ("object clearance",) * object_clear.numel()
+    margins = ca.vertcat(ca.dot(P["select"], Htilde_bm.T) ** 2, object_clear, base_clear, P["sign_J"] * dets)
+    hand = (END_EFFECTOR_CLEARANCE,) + (HAND_CLEARANCE,) * (len(TIP_FRACTIONS) - 1)
+    node_names = (("S(Htilde_bm^d) margin",) + ("object clearance",) * samples.shape[1] + hand * k
                   + ("base clearance",) * len(keep) + tuple(f"S(J_g{arm + 1}) margin" for arm in range(k)))
     node = ca.Function("node", [phi, P_sym], [margins], {"cse": True})
 
@@ -326,11 +354,13 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     k4, e4 = f(y + h * k3)
     y_next = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     cost = P["scale"] * h / 6 * (e1 + 2 * e2 + 2 * e3 + e4)
-    # the cubic Hermite midpoint of the joint path (fourth order): margins are imposed there too,
-    # so a link cannot sweep through the base or the object between nodes unseen
-    middle = (y[:n] + y_next[:n]) / 2 + h / 8 * (k1[:n] - f(y_next)[0][:n])
-    interval = ca.Function("interval", [y, control, P_sym], [y_next, cost, middle], ["y", "a", "P"],
-                           ["y_next", "cost", "phi_middle"], {"cse": True})
+    # the joint path inside the interval, a cubic Hermite of both ends' angles and rates (fourth
+    # order): the margins are imposed at CHECK_FRACTIONS of it, so a link cannot sweep through
+    # the base or the object between nodes unseen
+    data = ca.horzcat(y[:n], h * k1[:n], y_next[:n], h * f(y_next)[0][:n])
+    checks = data @ ca.DM(cubic_hermite_weights(CHECK_FRACTIONS).T)
+    interval = ca.Function("interval", [y, control, P_sym], [y_next, cost, checks], ["y", "a", "P"],
+                           ["y_next", "cost", "phi_checks"], {"cse": True})
 
     # capture: translations and their velocities at T; the orientation wanted as a cost
     pose = symbolic["ee_pose"](q, P["p"])
@@ -351,32 +381,51 @@ def arm_block_det(J_g, arm: int, column: int, count: int):
 
 @dataclass(frozen=True, eq=False)  # hashed by identity: _nlp caches one per shape
 class _NLP:
-    """An NLP ready to solve: the problem's functions and the row layout of its constraints."""
+    """An NLP ready to solve: the problem's functions, the row layout of its constraints, and
+    where (in intervals from the start) each margin and window point lies."""
 
     problem: dict
     rows: dict
     structure: tuple[int, ...]
     N: int
     final_intervals: int
+    margin_points: tuple[float, ...]
+    window_points: tuple[float, ...]
+    dense: bool
+
+
+def _points(Y, checks, n: int, intervals: range, every: bool) -> tuple[list, list[float]]:
+    """Columns of joint angles to impose margins at, and their times in intervals: each
+    interval's check points (only its middle unless ``every``), then its closing node."""
+    columns, where = [], []
+    for k in intervals:
+        for m, s in enumerate(CHECK_FRACTIONS):
+            if every or s == 0.5:
+                columns.append(checks[:, len(CHECK_FRACTIONS) * k + m])
+                where.append(k + s)
+        columns.append(Y[:n, k + 1])
+        where.append(k + 1.0)
+    return columns, where
 
 
 @lru_cache(maxsize=16)
-def _nlp(structure: tuple[int, ...], N: int, final_intervals: int) -> _NLP:
-    """The MX problem: node states and interval controls as variables, the interval map."""
+def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False) -> _NLP:
+    """The MX problem: node states and interval controls as variables, the interval map.
+    ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle."""
     t = _transcription(structure)
     n = sum(structure)
     Y = ca.MX.sym("Y", 2 * n, N + 1)
     A = ca.MX.sym("A", n, N)
     P = ca.MX.sym("P", t.interval.size1_in(2))
-    y_next, cost, middle = t.interval.map(N, "serial")(Y[:, :-1], A, P)
-    # per interval: the margins at its middle, then at its closing node
-    margins = t.node.map(2 * N, "serial")(ca.reshape(ca.vertcat(middle, Y[:n, 1:]), n, 2 * N), P)
-    # the final window at its opening node, then every interval's middle and closing node: S and
-    # |det J_gk| above their margins, and det J_gk without a sign change between neighbours
-    # (the task-level segment inverts J_g, so it must not pass through a dynamic singularity)
-    points = ca.horzcat(Y[:n, N - final_intervals], ca.reshape(ca.vertcat(middle[:, N - final_intervals :], Y[:n, N - final_intervals + 1 :]),
-                                                               n, 2 * final_intervals))
-    values = t.window.map(2 * final_intervals + 1, "serial")(points, P)
+    y_next, cost, checks = t.interval.map(N, "serial")(Y[:, :-1], A, P)
+    first = N - final_intervals
+    columns, margin_points = _points(Y, checks, n, range(N), every=dense)
+    margins = t.node.map(len(columns), "serial")(ca.horzcat(*columns), P)
+    # the final window at its opening node and every middle and node after it: S and |det J_gk|
+    # above their margins, and det J_gk without a sign change between neighbours (the
+    # task-level segment inverts J_g, so it must not pass through a dynamic singularity)
+    middles, window_points = _points(Y, checks, n, range(first, N), every=False)
+    values = t.window.map(len(middles) + 1, "serial")(ca.horzcat(Y[:n, first], *middles), P)
     dets = values[1:, :]
     window = ca.vertcat(values[0, :], dets**2, ca.horzcat(dets[:, :-1] * dets[:, 1:], ca.MX.zeros(dets.shape[0], 1)))
     capture, orientation = t.capture(Y[:, -1], P)
@@ -386,17 +435,19 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int) -> _NLP:
         rows[name] = (start, start + part.numel())
         start += part.numel()
     problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(cost) + orientation, "g": ca.vertcat(*parts.values())}
-    return _NLP(problem, rows, structure, N, final_intervals)
+    return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense)
 
 
 @lru_cache(maxsize=16)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
-    the expansion."""
+    the expansion. A refinement (``nlp.dense``) starts from a solution, so its barrier starts
+    small: IPOPT's default of 0.1 would push the iterate off the optimum it is to correct."""
+    refine = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if nlp.dense else {}
     return ca.nlpsol("rlplan_nlp", "ipopt", nlp.problem, {"print_time": False, "expand": True, "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
-        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes"}})
+        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **refine}})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -429,7 +480,7 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
     values = {
         "p": p, "theta_b": [q0[2]], "com": com, "h": [h], "select": np.eye(n)[dependent] / abs(Htilde0[dependent]),
         "center": obj.center, "keep_out": [obj.radius + options.clearance], "radius": [obj.radius], "tip": [options.tip_exclusion],
-        "half": np.asarray(scenario.robot.base.size) / 2 + options.clearance, "sign_J": signs,
+        "half": np.asarray(scenario.robot.base.size) / 2 + options.clearance, "base_back_off": [0.0], "sign_J": signs,
         "S_task_scale": [1.0 / S_bh0**2],
         "w_energy": [1.0 if options.objective == "energy" else 0.0], "w_kinetic": [1.0 if options.objective == "kinetic" else 0.0],
         "scale": [1.0 / max(reference, 1e-12)],
@@ -438,6 +489,22 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         "theta_wanted": wanted, "theta_weight": weight, "select_task": mask_t, "mask": 1.0 - np.eye(n)[dependent],
     }
     return np.concatenate([np.asarray(values[name], dtype=float).ravel() for name, _ in _layout(structure)])
+
+
+def _backed_off(P: np.ndarray, structure, contacts) -> np.ndarray:
+    """The parameters with the clearances that ``contacts`` violate raised by twice their depth
+    and BACK_OFF: the object's for contacts with the object, the base's (but for each arm's
+    first link) for contacts with the base."""
+    P = P.copy()
+    parts = _unpack(P, structure)  # views into P
+    added = {}
+    for what in ("/ object", "/ base"):
+        depths = [c.depth for c in contacts if c.what.endswith(what)]
+        added[what] = 2 * max(depths) + BACK_OFF if depths else 0.0
+    parts["keep_out"] += added["/ object"]
+    parts["radius"] += added["/ object"]
+    parts["base_back_off"] += added["/ base"] / parts["half"].min()  # the base rows' unit is the half size
+    return P
 
 
 def _independent(structure) -> tuple[str, ...]:
@@ -523,8 +590,6 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     reference = plan_energy(backend, p, warm_start) if warm_start is not None and warm_start.ok else 0.01
     P = _parameters(scenario, options, dependent, h, reference, Htilde0, S_bh0)
 
-    nlp = _nlp(structure, N, final_intervals)
-    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose))
     times = h * np.arange(N + 1)
     guess = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
     Y0 = np.vstack([guess[:, 0, :].T, guess[:, 1, :].T])
@@ -535,39 +600,47 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     # the dependent joint's own u and a do not enter (eq 17 replaces its rate): fix them at zero
     lbY[n + dependent], ubY[n + dependent], Y0[n + dependent] = 0.0, 0.0, 0.0
     lbA[dependent], ubA[dependent], A0[dependent] = 0.0, 0.0, 0.0
-    lbg, ubg = _bounds(nlp, options)
-
+    x0 = np.concatenate([Y0.T.ravel(), A0.T.ravel()])
+    lbx, ubx = np.concatenate([lbY.T.ravel(), lbA.T.ravel()]), np.concatenate([ubY.T.ravel(), ubA.T.ravel()])
     setup_seconds = time.perf_counter() - setup_started
-    started = time.perf_counter()
-    with _interrupts_recorded() as interrupted:
-        solution = solver(x0=np.concatenate([Y0.T.ravel(), A0.T.ravel()]), p=P,
-                          lbx=np.concatenate([lbY.T.ravel(), lbA.T.ravel()]), ubx=np.concatenate([ubY.T.ravel(), ubA.T.ravel()]),
-                          lbg=lbg, ubg=ubg)
-    if interrupted:  # CasADi turns Ctrl-C inside IPOPT into a failed solve: hand it back to the caller
-        raise KeyboardInterrupt
-    solve_seconds = time.perf_counter() - started
-    stats = solver.stats()
-    status = str(stats.get("return_status", "unknown"))
-    iterations = int(stats.get("iter_count", 0))
+
+    # solve with the margins at the intervals' middles. If the verified plan collides between
+    # them, solve again from that solution with the margins at every quarter point, and then,
+    # while it still does, with the violated clearances backed off (``_backed_off``)
+    rounds: list[_Round] = []
+    for attempt in range(1 + REFINEMENTS):
+        nlp = _nlp(structure, N, final_intervals, attempt > 0)
+        # backing off keeps the hand from the grapple point it must reach: at capture it only
+        # has to be outside the object itself
+        solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius)
+        if solved.success:
+            Y, A = _split(solved.x, n, N)
+            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
+            solved = replace(solved, plan=plan, clearances=clearances(plan, scenario, backend))
+        rounds.append(solved)
+        if not solved.success or not solved.plan.ok or solved.clearances.collision_free:
+            break
+        x0 = solved.x
+        if attempt > 0:
+            P = _backed_off(P, structure, solved.clearances.contacts)
+    iterations = sum(r.iterations for r in rounds)
     if progress is not None:
         progress(iterations)
-    x = np.asarray(solution["x"]).ravel()
-    Y = x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n)
-    A = x[2 * n * (N + 1) :].reshape(N, n)
-    g = np.asarray(solution["g"]).ravel()
+    # a refinement that fails leaves the last verified (if colliding) plan as the answer
+    chosen = next((r for r in reversed(rounds) if r.success), rounds[-1])
+    status = chosen.status if chosen is rounds[-1] else f"{chosen.status} (a refinement then stopped: {rounds[-1].status})"
+    Y, A = _split(chosen.x, n, N)
+    g, lbg, ubg = chosen.g, chosen.lbg, chosen.ubg
     violation = float(max(np.max(np.maximum(lbg - g, 0), initial=0), np.max(np.maximum(g - ubg, 0), initial=0)))
-    rates = [np.asarray(v) for v in _transcription(structure).rate.map(N)(Y[:-1, :n].T, Y[:-1, n:].T, A.T, P)]
-    phi_dot = np.vstack([rates[0].T, np.asarray(_transcription(structure).rate(Y[-1, :n], Y[-1, n:], A[-1], P)[0]).T])
+    rates = [np.asarray(v) for v in _transcription(structure).rate.map(N)(Y[:-1, :n].T, Y[:-1, n:].T, A.T, chosen.P)]
+    phi_dot = np.vstack([rates[0].T, np.asarray(_transcription(structure).rate(Y[-1, :n], Y[-1, n:], A[-1], chosen.P)[0]).T])
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=phi_dot, phi_ddot=rates[2].T, dependent=f"phi{dependent + 1}",
-                  cost=float(solution["f"]), iterations=iterations, solve_seconds=solve_seconds, setup_seconds=setup_seconds,
-                  constraint_violation=violation, intervals=N, warm_start=warm_label,
-                  binding=_binding(nlp, g, lbg, ubg, times))
-    if not stats.get("success", False):
+                  cost=chosen.cost, iterations=iterations, solve_seconds=sum(r.seconds for r in rounds),
+                  setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
+                  refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times))
+    if not chosen.success:
         return OptimalResult(False, status, None, energy=float("nan"), **common)
-    plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
-    from .collision import clearances
-
-    c = clearances(plan, scenario, backend)
+    plan, c = chosen.plan, chosen.clearances
     ok = plan.ok and c.collision_free
     why = "" if ok else (f", but the re-planned path is {plan.status}" if not plan.ok else ", but the re-planned path collides")
     final_rows = plan.segment == plan.segment.max()
@@ -576,8 +649,49 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                          min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum), **common)
 
 
-def _bounds(nlp: _NLP, options: OptimalOptions):
-    """lbg, ubg: equalities at zero, margins from the options (a disabled one at -inf)."""
+@dataclass(frozen=True)
+class _Round:
+    """One IPOPT solve and what came of it: its problem and parameters, the solution, the
+    constraint values and bounds, and (when it succeeded) the verified plan and its clearances."""
+
+    nlp: _NLP
+    P: np.ndarray
+    x: np.ndarray
+    g: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    plan: Plan | None = None
+    clearances: object = None
+
+
+def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float) -> _Round:
+    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose))
+    lbg, ubg = _bounds(nlp, options, hand_slack)
+    started = time.perf_counter()
+    with _interrupts_recorded() as interrupted:
+        solution = solver(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    if interrupted:  # CasADi turns Ctrl-C inside IPOPT into a failed solve: hand it back to the caller
+        raise KeyboardInterrupt
+    seconds = time.perf_counter() - started
+    stats = solver.stats()
+    return _Round(nlp, P, np.asarray(solution["x"]).ravel(), np.asarray(solution["g"]).ravel(), lbg, ubg,
+                  float(solution["f"]), str(stats.get("return_status", "unknown")), bool(stats.get("success", False)),
+                  int(stats.get("iter_count", 0)), seconds)
+
+
+def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """The node states (N+1, 2n) and the interval accelerations (N, n) of a solution vector."""
+    return x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n), x[2 * n * (N + 1) :].reshape(N, n)
+
+
+def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0):
+    """lbg, ubg: equalities at zero, margins from the options (a disabled one at -inf);
+    ``hand_slack``: m by which the hand's rows at capture may fall short (its back-off)."""
     t = _transcription(nlp.structure)
     k = len(nlp.structure)
     size = nlp.rows["capture"][1]
@@ -587,6 +701,12 @@ def _bounds(nlp: _NLP, options: OptimalOptions):
     per_node[0] = options.S_margin**2
     per_node[-k:] = -np.inf if options.J_margin_path is None else options.J_margin_path
     lbg[a:b], ubg[a:b] = np.tile(per_node, (b - a) // len(per_node)), np.inf
+    # at capture the end-effector is at the grapple point (the capture equalities): its
+    # clearance row there would repeat them, a degenerate constraint for IPOPT
+    last = lbg[a + len(per_node) * (len(nlp.margin_points) - 1) : b]  # a view: the final node's rows
+    names = np.array(t.node_names)
+    last[names == END_EFFECTOR_CLEARANCE] = -np.inf
+    last[names == HAND_CLEARANCE] = -hand_slack
     a, b = nlp.rows["window"]
     lbg[a:b], ubg[a:b] = _window_lower(nlp, options), np.inf
     return lbg, ubg
@@ -595,7 +715,7 @@ def _bounds(nlp: _NLP, options: OptimalOptions):
 def _window_rows(nlp: _NLP) -> list[tuple[int, int]]:
     """(kind, point) of each window row in g's order: kind 0 is S(Htilde_bh^d), 1..k |det J_gk|,
     k+1..2k the sign products; the rows are the window matrix's columns in turn (CasADi's vec)."""
-    k, points = len(nlp.structure), 2 * nlp.final_intervals + 1
+    k, points = len(nlp.structure), len(nlp.window_points)
     rows = []
     for column in range(points):
         rows += [(0, column)] + [(1 + arm, column) for arm in range(k)]
@@ -619,12 +739,9 @@ def _binding(nlp: _NLP, g, lbg, ubg, times) -> tuple[Violation, ...]:
     n = sum(nlp.structure)
     named = []  # (name, time) per row, in the order of g
     named += [("shooting continuity", times[1 + i // (2 * n)]) for i in range(2 * n * nlp.N)]
-    m = len(t.node_names)
-    named += [(t.node_names[i % m], times[i // (2 * m)] + (times[1] - times[0]) * (0.5 if (i // m) % 2 == 0 else 1.0))
-              for i in range(2 * m * nlp.N)]
-    first = nlp.N - nlp.final_intervals
-    h = times[1] - times[0]
-    named += [(t.window_names[max(kind, 0)], times[first] + h * point / 2) for kind, point in _window_rows(nlp)]
+    m, h = len(t.node_names), times[1] - times[0]
+    named += [(t.node_names[i % m], h * nlp.margin_points[i // m]) for i in range(m * len(nlp.margin_points))]
+    named += [(t.window_names[max(kind, 0)], h * nlp.window_points[point]) for kind, point in _window_rows(nlp)]
     half = (nlp.rows["capture"][1] - nlp.rows["capture"][0]) // 2
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
     merged: dict[str, Violation] = {}

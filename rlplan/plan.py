@@ -47,11 +47,13 @@ class Plan:
     """A reactionless plan sampled on its time grid (rows are time points).
 
     t : (M,) s; q : (M, 3+n) base pose (x_b, y_b, theta_b) and joint angles; qdot, qddot : (M, 3+n)
-    their rates;
+    their rates (a spatial robot: q (M, 7+n) with the base CoM and quaternion [x, y, z, w], and
+    qdot its rate, not v: ``rlplan.spatial.velocity_of_rate`` gives v_b, omega_b);
     x_h, xdot_h : (M, N) end-effector poses and twists; S : (M,) singularity index of the
     active partition (eq 14); S_J_g : (M,) and S_J_g_arms : (M, k) dynamic singularity indices;
     segment : (M,) index of the segment each row belongs to (a boundary appears twice, once
-    per segment); residual : (M,) |Htilde_bm phi_dot| (zero for a reactionless plan);
+    per segment); residual : (M,) |Htilde_bm phi_dot|, the norm of its 1 (3-D: 3) rows (zero for
+    a reactionless plan);
     error : (M,) step error estimates.
     """
 

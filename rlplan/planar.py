@@ -13,10 +13,12 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .robot import BASE_PARAMETERS, LINK_PARAMETERS, MOUNT_PARAMETERS
+from .robot import BASE_PARAMETERS, LINK_PARAMETERS, MOUNT_PARAMETERS, n_parameters  # noqa: F401 (the model asks the kinematics for the length of p)
 
-#: size of the base part of q and v (x, y, theta)
+#: size of the base part of v (x, y, theta)
 BASE_DOF = 3
+#: size of the base part of q: the same as of v in the plane
+BASE_CONFIGURATION_DOF = 3
 #: linear rows of the base block (H_bv is LINEAR x LINEAR)
 LINEAR_DIM = 2
 #: angular rows (H_bomega, Htilde_bm has this many rows)
@@ -24,8 +26,10 @@ ANGULAR_DIM = 1
 #: task coordinates per end-effector (x, y, theta)
 TASK_DIM = 3
 TASK_NAMES = ("x", "y", "theta")
-#: q and v coincide in the plane, so Lagrange's equations in q give c(q, v) directly
-VELOCITY_IS_QDOT = True
+#: pose entries per end-effector in x_h (x, y, theta)
+POSE_DIM = 3
+#: prefix of the C identifiers of planar builds
+TAG_PREFIX = "p2"
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,21 @@ class Body:
     inertia: ca.SX
     position: ca.SX  # (2,)
     angle: ca.SX  # scalar
+
+
+def configuration_rate(q: ca.SX, v: ca.SX) -> ca.SX:
+    """qdot from v: v itself in the plane."""
+    return v
+
+
+def velocity_of_rate(q: ca.SX, qdot: ca.SX) -> ca.SX:
+    """v from qdot: qdot itself in the plane."""
+    return qdot
+
+
+def attitude_change(q_start, q_end):
+    """The base's rotation from ``q_start`` to ``q_end`` (rad, signed: theta_b's change)."""
+    return q_end[2] - q_start[2]
 
 
 def _direction(angle: ca.SX) -> ca.SX:

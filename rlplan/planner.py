@@ -8,6 +8,11 @@ integrated with Dormand-Prince 5(4) in generated chunks; the step is refined whe
 estimate exceeds the tolerance, and the segment stops, with a result that says so, where the
 singularity index S of the dependent block falls below the threshold. No returned point was
 computed through a singular matrix.
+
+The same code plans planar and spatial robots: every dimension comes from the structure's
+kinematics (``rlplan.model.kinematics_of``). A plan's ``qdot`` is the rate of ``q``; in 3-D that
+holds the base quaternion's rate, and ``v`` (with the base angular velocity) is
+``velocity_of_rate(q, qdot)``.
 """
 
 from __future__ import annotations
@@ -18,13 +23,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import planar as kin
 from .backend import Backend
 from .calls import buffered, map_columns
 from .coordinates import coordinate_index, coordinate_names, mask_of
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
+from .model import kinematics_of
 from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop
 from .profiles import Knot, PiecewiseQuintic
 
@@ -96,10 +101,12 @@ class PlannerOptions:
 
 
 def _coordinates(level: str, backend: Backend, q: np.ndarray, qdot: np.ndarray, p: np.ndarray):
-    """Positions and velocities of the level's coordinates at (q, qdot)."""
+    """Positions and velocities of the level's coordinates at (q, qdot), qdot the rate of q."""
+    kin = kinematics_of(backend.structure)
     if level == "joint":
-        return q[kin.BASE_DOF:].copy(), qdot[kin.BASE_DOF:].copy()
-    out = backend["observe"](q=q, v=qdot, p=p)
+        base = kin.BASE_CONFIGURATION_DOF
+        return q[base:].copy(), qdot[base:].copy()
+    out = backend["observe"](q=q, v=kin.velocity_of_rate(q, qdot), p=p)
     return np.asarray(out["x_h"]).ravel(), np.asarray(out["xdot_h"]).ravel()
 
 
@@ -271,6 +278,12 @@ def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: Pla
     """Everything about a segment that can be checked before planning; ScenarioError naming the field."""
     if spec.level not in MATRIX:
         raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
+    kin = kinematics_of(structure)
+    if spec.level == "task" and kin.POSE_DIM != kin.TASK_DIM:
+        # the task-level profiles are quintics of pose coordinates whose rates are the twist;
+        # a 3-D attitude has no such coordinates (its rate is omega, not a derivative)
+        raise ScenarioError(f"{field_name}.level", "the task level is planar only so far; plan this spatial "
+                                                   "robot with level = \"joint\"")
     if spec.level == "task" and any(count != kin.TASK_DIM for count in structure):
         raise ScenarioError(f"{field_name}.level", f"task level needs {kin.TASK_DIM} joints per arm (J_g square); "
                                                    f"this robot has {structure}: use level = \"joint\"")
@@ -300,7 +313,7 @@ def plan_segments(
     ``progress``, if given, is called with the fraction of the total duration planned so far.
     """
     structure = backend.structure
-    n_q = kin.BASE_DOF + sum(structure)
+    n_q = kinematics_of(structure).BASE_CONFIGURATION_DOF + sum(structure)
     q0 = np.asarray(q0, dtype=float)
     if q0.shape != (n_q,) or not np.all(np.isfinite(q0)):
         raise PlanError(f"q0 must be {n_q} finite numbers (base pose and joint angles), got {q0!r}")
@@ -406,6 +419,15 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
     return (t_out, q_out, qdot_out, S_out, err_out, qddot_out, seen), stop
 
 
+def _magnitude(columns: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each column: |Htilde_bm phi_dot| over its 1 (plane) or 3 (3-D) rows.
+
+    hypot instead of sqrt(sum of squares): no underflow at residuals near 1e-160, and a
+    single row gives exactly its absolute value (the planar residuals are unchanged).
+    """
+    return np.hypot.reduce(np.abs(columns), axis=0)
+
+
 def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
     if not pieces:
         raise PlanError(f"the plan stopped before its first step: {stop.describe() if stop else 'no points'}")
@@ -421,7 +443,7 @@ def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
         t=t, q=q, qdot=qdot, qddot=qddot,
         x_h=out["x_h"].T, xdot_h=out["xdot_h"].T,
         S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"].T,
-        segment=segment, residual=np.abs(out["residual"]).ravel(), error=err,
+        segment=segment, residual=_magnitude(out["residual"]), error=err,
         segments=records, status=stop.reason if stop else OK, stop=stop,
         backend=backend.kind, scenario_hash=scenario_hash,
     )

@@ -105,6 +105,13 @@ def hermite_weights(s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return basis @ HERMITE.T, d_basis @ HERMITE.T, dd_basis @ HERMITE.T
 
 
+def cubic_hermite_weights(s) -> np.ndarray:
+    """Weights (len(s), 4) of a cubic Hermite at positions s in [0, 1] for the data
+    (x_0, h xdot_0, x_1, h xdot_1)."""
+    s = np.asarray(s, dtype=float).reshape(-1, 1)
+    return np.hstack([2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, 3 * s**2 - 2 * s**3, s**3 - s**2])
+
+
 def hermite(t_nodes, values, rates, accels, interval, s):
     """Quintic Hermite interpolation inside intervals: (x, xdot, xddot) per column.
 

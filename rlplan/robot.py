@@ -8,6 +8,7 @@ so one build serves every robot of the same structure.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -144,20 +145,30 @@ class Robot:
         return np.array(values, dtype=float)
 
     def parameter_names(self) -> list[str]:
-        names = [f"base.{n}" for n in BASE_PARAMETERS]
-        for a, arm in enumerate(self.arms):
-            names += [f"arms[{a}].{n}" for n in MOUNT_PARAMETERS]
-            for i in range(len(arm.links)):
-                names += [f"arms[{a}].links[{i}].{n}" for n in LINK_PARAMETERS]
-        return names
+        return parameter_names(self.structure, BASE_PARAMETERS, MOUNT_PARAMETERS, LINK_PARAMETERS)
 
     def joint_slices(self) -> list[slice]:
         """Where each arm's joints sit in the joint vector phi."""
-        out, start = [], 0
-        for count in self.structure:
-            out.append(slice(start, start + count))
-            start += count
-        return out
+        return joint_slices(self.structure)
+
+
+def parameter_names(structure: Iterable[int], base: tuple[str, ...], arm: tuple[str, ...], link: tuple[str, ...]) -> list[str]:
+    """The name of every entry of ``p``: the base's, then per arm its own and its links'."""
+    names = [f"base.{n}" for n in base]
+    for a, count in enumerate(structure):
+        names += [f"arms[{a}].{n}" for n in arm]
+        for i in range(count):
+            names += [f"arms[{a}].links[{i}].{n}" for n in link]
+    return names
+
+
+def joint_slices(structure: Iterable[int]) -> list[slice]:
+    """Where each arm's joints sit in the joint vector phi."""
+    out, start = [], 0
+    for count in structure:
+        out.append(slice(start, start + count))
+        start += count
+    return out
 
 
 def n_parameters(structure: tuple[int, ...]) -> int:

@@ -27,8 +27,17 @@ from .errors import ScenarioError
 from .ik import BRANCHES, arm_ik
 from .planner import PlannerOptions, SegmentSpec, ViaPoint, validate_segment
 from .robot import Arm, Base, Link, Robot
+from .rotations import rotation_matrix
+from .spatial_robot import SpatialArm, SpatialBase, SpatialLink, SpatialRobot
+from .tumbling import GrapplePoint, TumblingObject
+from .urdf import load_urdf
 
 BUILTIN = ("paper",)
+#: shipped spatial scenarios (``load_spatial_scenario``)
+SPATIAL_BUILTIN = ("spatial",)
+ROBOT_KINDS = ("planar", "spatial")
+SPATIAL_NOT_PLANNED = ("a spatial robot has a model (load_robot, rlplan codegen) and scenarios (load_spatial_scenario) "
+                       "but no planner or simulator yet (issue 9); only planar scenarios are planned")
 TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "control", "segments", "cases", "case"}
 
 
@@ -158,8 +167,17 @@ class Scenario:
         return sum(s.duration for s in self.segments)
 
 
-def _robot(table, path="robot") -> Robot:
-    t = _check_keys(table, path, {"base", "arms"}, {"base", "arms"})
+def _robot_kind(table, path="robot") -> str:
+    kind = table.get("kind", "planar") if isinstance(table, Mapping) else "planar"
+    return _string(kind, f"{path}.kind", ROBOT_KINDS)
+
+
+def _robot(table, path="robot", folder: Path | None = None) -> Robot | SpatialRobot:
+    """The robot table: planar (the default) or ``kind = "spatial"``; ``folder`` resolves a
+    relative ``urdf`` path of a spatial robot."""
+    if _robot_kind(table, path) == "spatial":
+        return _spatial_robot(table, path, folder)
+    t = _check_keys(table, path, {"kind", "base", "arms"}, {"base", "arms"})
     b = _check_keys(t["base"], f"{path}.base", {"mass", "inertia", "size"}, {"mass", "inertia"})
     base = _wrapped(lambda: Base(_number(b["mass"], f"{path}.base.mass"), _number(b["inertia"], f"{path}.base.inertia"),
                                  _vector(b.get("size", [1.0, 1.0]), f"{path}.base.size", 2)), f"{path}.base")
@@ -181,6 +199,98 @@ def _robot(table, path="robot") -> Robot:
         name = _string(at.get("name", f"arm{a + 1}"), f"{ap}.name")
         arms.append(_wrapped(lambda: Arm(name, _vector(at["mount"], f"{ap}.mount", 2), _angle(at, "mount_angle", ap, math.pi / 2), tuple(links)), ap))
     return _wrapped(lambda: Robot(base, tuple(arms)), path)
+
+
+def _matrix3(value, path: str) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ScenarioError(path, f"must be a 3 x 3 matrix [[..], [..], [..]], got {value!r}")
+    return tuple(_vector(row, f"{path}[{i}]", 3) for i, row in enumerate(value))
+
+
+def _direction(value, path: str) -> tuple[float, float, float]:
+    """A nonzero 3-vector, normalized (a direction's length carries no meaning)."""
+    x = np.array(_vector(value, path, 3))
+    norm = np.linalg.norm(x)
+    if not norm > 1e-12:
+        raise ScenarioError(path, f"must be a nonzero direction, got {list(value)!r}")
+    return tuple(float(v) for v in x / norm)
+
+
+ROTATION_FORMS = ("rotation", "quaternion", "axis")
+
+
+def _rotation(t: dict, prefix: str, path: str) -> tuple[tuple[float, ...], ...]:
+    """A rotation given as ``<prefix>_rotation`` (3 x 3 matrix), ``<prefix>_quaternion``
+    ([x, y, z, w], normalized) or ``<prefix>_axis`` with ``<prefix>_angle``/``_angle_deg``;
+    at most one form, none for the identity."""
+    given = [form for form in ROTATION_FORMS if f"{prefix}_{form}" in t]
+    if len(given) > 1:
+        raise ScenarioError(f"{path}.{prefix}_{given[1]}", f"give {prefix}_{given[0]} or {prefix}_{given[1]}, not both")
+    angle_keys = [k for k in (f"{prefix}_angle", f"{prefix}_angle_deg") if k in t]
+    if angle_keys and given != ["axis"]:
+        raise ScenarioError(f"{path}.{angle_keys[0]}", f"an angle needs {prefix}_axis")
+    if not given:
+        return ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    key = f"{prefix}_{given[0]}"
+    if given[0] == "rotation":
+        return _matrix3(t[key], f"{path}.{key}")
+    if given[0] == "quaternion":
+        quat = np.array(_vector(t[key], f"{path}.{key}", 4))
+        if not np.linalg.norm(quat) > 1e-12:
+            raise ScenarioError(f"{path}.{key}", "must not be zero")
+        R = np.array(rotation_matrix(quat))
+    else:
+        a = np.array(_direction(t[key], f"{path}.{key}"))
+        angle = _angle(t, f"{prefix}_angle", path)
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+    return tuple(tuple(float(x) for x in row) for row in R)
+
+
+def _rotation_keys(prefix: str) -> set[str]:
+    return {f"{prefix}_{form}" for form in ROTATION_FORMS} | {f"{prefix}_angle", f"{prefix}_angle_deg"}
+
+
+def _spatial_robot(table, path: str, folder: Path | None) -> SpatialRobot:
+    """``kind = "spatial"``: either ``urdf = FILE`` (with optional ``tips``) or base and arms tables."""
+    t = _check_keys(table, path, {"kind", "urdf", "tips", "base", "arms"})
+    if ("urdf" in t) == ("base" in t or "arms" in t):
+        raise ScenarioError(path, "a spatial robot is either urdf = FILE or [robot.base] and [[robot.arms]] tables, exactly one")
+    if "urdf" in t:
+        tips = None
+        if "tips" in t:
+            if not isinstance(t["tips"], list) or not t["tips"]:
+                raise ScenarioError(f"{path}.tips", "must be a non-empty list of link names")
+            tips = [_string(x, f"{path}.tips[{i}]") for i, x in enumerate(t["tips"])]
+        file = Path(_string(t["urdf"], f"{path}.urdf"))
+        return load_urdf(file if file.is_absolute() or folder is None else folder / file, tips).robot
+    if "tips" in t:
+        raise ScenarioError(f"{path}.tips", "belongs to a urdf robot")
+    for key in ("base", "arms"):
+        if key not in t:
+            raise ScenarioError(f"{path}.{key}", "is required")
+    b = _check_keys(t["base"], f"{path}.base", {"mass", "inertia"}, {"mass", "inertia"})
+    base = _wrapped(lambda: SpatialBase(_number(b["mass"], f"{path}.base.mass"), _matrix3(b["inertia"], f"{path}.base.inertia")), f"{path}.base")
+    if not isinstance(t["arms"], list) or not t["arms"]:
+        raise ScenarioError(f"{path}.arms", "must be a non-empty list of arms")
+    arms = []
+    for a, arm_table in enumerate(t["arms"]):
+        ap = f"{path}.arms[{a}]"
+        at = _check_keys(arm_table, ap, {"name", "mount", "tip", "links"} | _rotation_keys("mount") | _rotation_keys("tip"),
+                         {"mount", "tip", "links"})
+        if not isinstance(at["links"], list) or not at["links"]:
+            raise ScenarioError(f"{ap}.links", "must be a non-empty list of links")
+        links = []
+        for i, link_table in enumerate(at["links"]):
+            lp = f"{ap}.links[{i}]"
+            lt = _check_keys(link_table, lp, {"offset", "axis", "mass", "com", "inertia"}, {"offset", "axis", "mass", "com", "inertia"})
+            links.append(_wrapped(lambda: SpatialLink(_vector(lt["offset"], f"{lp}.offset", 3), _direction(lt["axis"], f"{lp}.axis"),
+                                                      _number(lt["mass"], f"{lp}.mass"), _vector(lt["com"], f"{lp}.com", 3),
+                                                      _matrix3(lt["inertia"], f"{lp}.inertia")), lp))
+        name = _string(at.get("name", f"arm{a + 1}"), f"{ap}.name")
+        arms.append(_wrapped(lambda: SpatialArm(name, _vector(at["mount"], f"{ap}.mount", 3), _rotation(at, "mount", ap), tuple(links),
+                                                _vector(at["tip"], f"{ap}.tip", 3), _rotation(at, "tip", ap)), ap))
+    return _wrapped(lambda: SpatialRobot(base, tuple(arms)), path)
 
 
 def _object(table, n_arms: int, path="object") -> ObjectSpec:
@@ -360,10 +470,10 @@ def apply_override(document: dict, assignment: str) -> dict:
     return out
 
 
-def read_document(source: str | Path) -> tuple[dict, str]:
-    """The TOML document of a file or a builtin scenario name, and a label for it."""
+def read_document(source: str | Path, builtin: tuple[str, ...] = BUILTIN) -> tuple[dict, str]:
+    """The TOML document of a file or a builtin name (a file of ``rlplan/data``), and a label for it."""
     text_source = str(source)
-    if text_source in BUILTIN:
+    if text_source in builtin:
         text = resources.files("rlplan.data").joinpath(f"{text_source}.toml").read_text()
         label = text_source
     else:
@@ -421,6 +531,8 @@ def scenario_hash(resolved: dict) -> str:
 def build_scenario(resolved: dict) -> Scenario:
     """Validate a resolved document into a Scenario."""
     t = _check_keys(resolved, "", TOP_KEYS - {"cases"}, {"robot", "start", "segments"})
+    if _robot_kind(t["robot"]) == "spatial":
+        raise ScenarioError("robot.kind", SPATIAL_NOT_PLANNED)
     robot = _robot(t["robot"])
     obj = _object(t["object"], len(robot.arms)) if "object" in t else None
     base_pose, q0 = _start(t["start"], robot)
@@ -444,6 +556,8 @@ def load_scenario(reference: str | Path, case: str | None = None, overrides: tup
     """Load and validate a scenario: a path or builtin name, optionally 'NAME:CASE'."""
     source, ref_case = split_reference(str(reference))
     document, label = read_document(source)
+    if _robot_kind(document.get("robot")) == "spatial":  # before its keys, which are a spatial scenario's
+        raise ScenarioError("robot.kind", SPATIAL_NOT_PLANNED)
     resolved = resolve_document(document, case or ref_case)
     resolved.setdefault("name", label)
     for assignment in overrides:
@@ -451,12 +565,107 @@ def load_scenario(reference: str | Path, case: str | None = None, overrides: tup
     return build_scenario(resolved)
 
 
-def load_robot(reference: str | Path) -> Robot:
-    """Only the robot of a scenario file or builtin name (the first case's, if cases override it)."""
+def load_robot(reference: str | Path) -> Robot | SpatialRobot:
+    """Only the robot of a scenario file or builtin name (the first case's, if cases override it);
+    a spatial robot's relative ``urdf`` path is read from the scenario file's folder."""
     source, case = split_reference(str(reference))
-    document, _ = read_document(source)
+    document, _ = read_document(source, BUILTIN + SPATIAL_BUILTIN)
+    folder = Path(str(resources.files("rlplan.data"))) if source in BUILTIN + SPATIAL_BUILTIN else Path(source).parent
+    if _robot_kind(document.get("robot")) == "spatial":  # a spatial scenario (load_spatial_scenario) has no cases
+        _check_keys(document, "", SPATIAL_TOP_KEYS)
+        return _robot(document["robot"], folder=folder)
     names = case_names(document)
     resolved = resolve_document(document, case or (names[0] if names and "segments" not in document else None))
     if "robot" not in resolved:
         raise ScenarioError("robot", "is required")
-    return _robot(resolved["robot"])
+    return _robot(resolved["robot"], folder=folder)
+
+
+# ---------------------------------------------------------------- spatial scenarios
+
+SPATIAL_TOP_KEYS = {"name", "description", "robot", "object", "start", "capture_time"}
+
+
+@dataclass(frozen=True)
+class SpatialScenario:
+    """A spatial robot, a tumbling object, the start and the capture time (s).
+
+    q0 : [base CoM position (3), base quaternion [x, y, z, w] (4), joint angles (n)]
+    """
+
+    name: str
+    description: str
+    robot: SpatialRobot
+    object: TumblingObject
+    q0: np.ndarray = field(repr=False)
+    capture_time: float
+    resolved: dict = field(repr=False)
+    hash: str = ""
+
+
+def _quaternion(value, path: str) -> tuple[float, float, float, float]:
+    quat = np.array(_vector(value, path, 4))
+    norm = np.linalg.norm(quat)
+    if not norm > 1e-12:
+        raise ScenarioError(path, "must not be zero")
+    return tuple(float(x) for x in quat / norm)
+
+
+def _rate_vector(t: dict, key: str, path: str) -> tuple[float, float, float]:
+    """A 3-vector in rad/s as ``key`` or in deg/s as ``key_deg``, exactly one."""
+    if (key in t) == (f"{key}_deg" in t):
+        raise ScenarioError(f"{path}.{key}", f"give {key} (rad/s) or {key}_deg (deg/s), exactly one")
+    if key in t:
+        return _vector(t[key], f"{path}.{key}", 3)
+    return tuple(math.radians(x) for x in _vector(t[f"{key}_deg"], f"{path}.{key}_deg", 3))
+
+
+def _tumbling_object(table, n_arms: int, path="object") -> TumblingObject:
+    """``kind = "tumbling"``: a torque-free rigid body and one grapple frame per arm."""
+    t = _check_keys(table, path, {"kind", "mass", "inertia", "omega", "omega_deg", "attitude_quaternion", "center", "velocity",
+                                  "grapple"}, {"kind", "mass", "inertia", "grapple"})
+    _string(t["kind"], f"{path}.kind", ("tumbling",))
+    if not isinstance(t["grapple"], list) or len(t["grapple"]) != n_arms:
+        raise ScenarioError(f"{path}.grapple", f"must list one grapple frame per arm ({n_arms})")
+    grapple = []
+    for k, g in enumerate(t["grapple"]):
+        gp = f"{path}.grapple[{k}]"
+        gt = _check_keys(g, gp, {"name", "position"} | _rotation_keys("frame"), {"position"})
+        name = _string(gt.get("name", f"g{k + 1}"), f"{gp}.name")
+        grapple.append(_wrapped(lambda: GrapplePoint(name, _vector(gt["position"], f"{gp}.position", 3), _rotation(gt, "frame", gp)), gp))
+    return _wrapped(lambda: TumblingObject(
+        _number(t["mass"], f"{path}.mass"), _matrix3(t["inertia"], f"{path}.inertia"), _rate_vector(t, "omega", path), tuple(grapple),
+        _quaternion(t.get("attitude_quaternion", [0.0, 0.0, 0.0, 1.0]), f"{path}.attitude_quaternion"),
+        _vector(t.get("center", [0.0, 0.0, 0.0]), f"{path}.center", 3), _vector(t.get("velocity", [0.0, 0.0, 0.0]), f"{path}.velocity", 3)),
+        path)
+
+
+def _spatial_start(table, robot: SpatialRobot, path="start") -> np.ndarray:
+    t = _check_keys(table, path, {"base_position", "base_quaternion", "joints"}, {"joints"})
+    position = _vector(t.get("base_position", [0.0, 0.0, 0.0]), f"{path}.base_position", 3)
+    quat = _quaternion(t.get("base_quaternion", [0.0, 0.0, 0.0, 1.0]), f"{path}.base_quaternion")
+    return np.concatenate([position, quat, _vector(t["joints"], f"{path}.joints", robot.n_joints)])
+
+
+def load_spatial_scenario(reference: str | Path, overrides: tuple[str, ...] = ()) -> SpatialScenario:
+    """A spatial scenario: a path or a shipped name (``spatial``); its robot has ``kind = "spatial"``
+    and its object ``kind = "tumbling"``."""
+    source = str(reference)
+    document, label = read_document(source, SPATIAL_BUILTIN)
+    resolved = dict(document)
+    resolved.setdefault("name", label)
+    for assignment in overrides:
+        resolved = apply_override(resolved, assignment)
+    t = _check_keys(resolved, "", SPATIAL_TOP_KEYS, {"robot", "object", "start", "capture_time"})
+    if _robot_kind(t["robot"]) != "spatial":
+        raise ScenarioError("robot.kind", 'a spatial scenario needs kind = "spatial"')
+    folder = Path(str(resources.files("rlplan.data"))) if source in SPATIAL_BUILTIN else Path(source).parent
+    robot = _robot(t["robot"], folder=folder)
+    capture_time = _number(t["capture_time"], "capture_time")
+    if capture_time <= 0:
+        raise ScenarioError("capture_time", f"must be positive, got {capture_time}")
+    return SpatialScenario(
+        name=_string(t["name"], "name"), description=_string(t.get("description", ""), "description"), robot=robot,
+        object=_tumbling_object(t["object"], len(robot.arms)), q0=_spatial_start(t["start"], robot), capture_time=capture_time,
+        resolved=resolved, hash=scenario_hash(resolved),
+    )

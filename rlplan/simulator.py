@@ -6,6 +6,11 @@ The state ``[q; v]`` is integrated with Dormand-Prince 5(4) in generated chunks,
 time grid subdivided into ``substeps``; the subdivision doubles until every step's embedded
 error estimate meets the tolerance. Between plan points the reference is the quintic Hermite
 interpolant of the plan's (q, qdot, qddot), so it is smooth inside every step.
+
+Planar and spatial robots share this code: the sizes and the meaning of the base coordinates
+come from the structure's kinematics (``rlplan.model.kinematics_of``). In 3-D q holds the base
+quaternion and v the base angular velocity, so q and v differ in size and a plan's qdot (the
+rate of q) becomes the start velocity through ``velocity_of_rate``.
 """
 
 from __future__ import annotations
@@ -15,12 +20,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import planar as kin
 from .backend import Backend
 from .calls import buffered, map_columns
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
+from .model import kinematics_of
 from .plan import Plan
 from .profiles import hermite
 
@@ -57,8 +62,9 @@ class SimulationOptions:
 class Metrics:
     """Summary of a simulation (SI units).
 
-    max_omega_base : rad/s; attitude_drift : rad, final minus initial base attitude;
-    momentum_change : (linear N s, angular N m s) largest change from the start;
+    max_omega_base : rad/s, largest |omega_b|; attitude_drift : rad, final minus initial base
+    attitude in the plane, the angle of the rotation between them in 3-D;
+    momentum_change : (linear N s, angular N m s) largest change (norm) from the start;
     energy_change : J, largest change of kinetic energy (meaningful for torque-free runs);
     ee_position_error : m per arm at the end, against the plan; ee_velocity_error : m/s per arm;
     tracking_error : rad, largest |phi - phi_d|; peak_torque : N m per joint
@@ -82,9 +88,10 @@ class Metrics:
 class Simulation:
     """A simulated run on the plan's grid (rows are time points).
 
-    t : (M,) s; q, v : (M, 3+n) base pose / twist and joint angles / rates; tau : (M, n) N m;
-    x_h, xdot_h : (M, N) end-effector poses and twists; h : (M, 3) linear momentum (N s) and
-    angular momentum about the inertial origin (N m s); T : (M,) kinetic energy (J);
+    t : (M,) s; q, v : (M, 3+n) base pose / twist and joint angles / rates (in 3-D q is
+    (M, 7+n) with the base quaternion, v (M, 6+n), see ``rlplan.spatial``); tau : (M, n) N m;
+    x_h, xdot_h : (M, N) end-effector poses and twists; h : (M, 3) (3-D: (M, 6)) linear
+    momentum (N s) and angular momentum about the inertial origin (N m s); T : (M,) kinetic energy (J);
     phi_d : (M, n) the tracked joint reference; substeps : integration steps per plan interval.
     """
 
@@ -152,6 +159,8 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
 
     Returns the states and torques at every plan row (a repeated time keeps the state and
     restarts the FSAL stage) and each row's largest step error over the interval before it.
+    When the state turns non-finite, the error is infinite from the start of that stretch on
+    and the rows from there are not integrated.
     """
     dt = np.diff(t_nodes)
     Y = np.empty((len(t_nodes), len(y0)))
@@ -171,7 +180,10 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
         report = None if progress is None else (lambda i: progress((i + 1) / (len(t_nodes) - 1)))
         Ys, Taus, Es = _integrate(backend, y, interval, s0, ds, lengths, reference, C, report)
         if len(Es) != len(interval) + 1 or not np.all(np.isfinite(Ys)):
-            raise PlanError("the simulation diverged (non-finite state); check the gains and the plan")
+            # the whole stretch: a step past its stability limit shows in the error estimate
+            # only once the fast mode has grown from rounding, several steps later
+            err[stretch[0] + 1 :] = np.inf
+            return Y, Tau, err
         ends = np.cumsum(counts)  # row of Ys after each interval's last step
         Y[stretch + 1] = Ys[ends]
         Tau[stretch[0]] = Taus[0]  # at a boundary row: the new segment's first command
@@ -186,11 +198,18 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
     return Y, Tau, err
 
 
+#: a step error estimate beyond this (rad, rad/s) or non-finite means the step is past the
+#: explicit method's stability limit (stiff PD gains on light links: kd / inertia of 1e3 1/s
+#: and more), where the h^5 law says nothing; such intervals get this many times more steps
+DIVERGED_ERROR, DIVERGED_FACTOR = 1.0, 16
+
+
 def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C, progress=None):
     """Integrate, refining only the intervals whose step error estimate exceeds the tolerance.
 
     A 5th-order step's error scales with h^5, so an interval with error e gets
-    ceil((e / tolerance)^(1/5)) times more steps, rounded up to a power of two.
+    ceil((e / tolerance)^(1/5)) times more steps, rounded up to a power of two; an interval
+    whose step diverged gets DIVERGED_FACTOR times more.
     """
     dt = np.diff(t_nodes)
     m = np.where(dt > 0, options.substeps, 0).astype(int)
@@ -199,31 +218,49 @@ def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C
         over = (err[1:] > options.tolerance) & (dt > 0)
         if not over.any() or attempt == options.max_refinements:
             break
-        ratio = (err[1:][over] / options.tolerance) ** (1 / DOPRI5.order)
-        m[over] *= 2 ** np.maximum(1, np.ceil(np.log2(1.2 * ratio))).astype(int)
+        e = err[1:][over]
+        diverged = e > DIVERGED_ERROR
+        ratio = (np.where(diverged, options.tolerance, e) / options.tolerance) ** (1 / DOPRI5.order)
+        m[over] *= np.where(diverged, DIVERGED_FACTOR, 2 ** np.maximum(1, np.ceil(np.log2(1.2 * ratio))).astype(int))
+    if not np.all(np.isfinite(err)):
+        raise PlanError(f"the simulation diverged (non-finite state) at up to {int(m.max())} steps per plan interval; "
+                        "check the gains and the plan, or raise simulation.substeps")
     return Y, Tau, err, int(m.max())
 
 
+def _magnitude(rows: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each row; a single column gives exactly its absolute value, so
+    the planar metrics (one angular coordinate) are unchanged."""
+    return np.hypot.reduce(np.abs(rows), axis=1)
+
+
+def _linear_parts(x: np.ndarray, width: int, linear: int) -> np.ndarray:
+    """(M, arms, linear): the first ``linear`` entries of each arm's block of ``width`` columns
+    (the end-effector position in x_h, its velocity in xdot_h)."""
+    return x.reshape(len(x), -1, width)[:, :, :linear]
+
+
 def _observe(backend, p, t, Y, Tau, phi_d, law, substeps, step_error, plan: Plan | None) -> Simulation:
-    n_q = Y.shape[1] // 2
+    kin = kinematics_of(backend.structure)
+    n_q = kin.BASE_CONFIGURATION_DOF + sum(backend.structure)
     q, v = Y[:, :n_q], Y[:, n_q:]
     out = dict(zip(backend["observe"].name_out(), map_columns(backend, "observe", q.T, v.T, p)))
     x_h, xdot_h = out["x_h"].T, out["xdot_h"].T
     h, T = out["h"].T, out["T"].ravel()
-    arms = x_h.shape[1] // kin.TASK_DIM
+    lin = kin.LINEAR_DIM
     if plan is not None:
-        pos_err = tuple(float(np.linalg.norm(x_h[-1, 3 * k : 3 * k + 2] - plan.x_h[-1, 3 * k : 3 * k + 2])) for k in range(arms))
-        vel_err = tuple(float(np.linalg.norm(xdot_h[-1, 3 * k : 3 * k + 2] - plan.xdot_h[-1, 3 * k : 3 * k + 2])) for k in range(arms))
+        pos_err = tuple(float(np.linalg.norm(e)) for e in _linear_parts(x_h[-1:] - plan.x_h[-1:], kin.POSE_DIM, lin)[0])
+        vel_err = tuple(float(np.linalg.norm(e)) for e in _linear_parts(xdot_h[-1:] - plan.xdot_h[-1:], kin.TASK_DIM, lin)[0])
     else:
         pos_err = vel_err = ()
     metrics = Metrics(
-        max_omega_base=float(np.abs(v[:, 2]).max()),
-        attitude_drift=float(q[-1, 2] - q[0, 2]),
-        momentum_change=(float(np.linalg.norm(h[:, :2] - h[0, :2], axis=1).max()), float(np.abs(h[:, 2] - h[0, 2]).max())),
+        max_omega_base=float(_magnitude(v[:, lin : kin.BASE_DOF]).max()),
+        attitude_drift=float(kin.attitude_change(q[0], q[-1])),
+        momentum_change=(float(np.linalg.norm(h[:, :lin] - h[0, :lin], axis=1).max()), float(_magnitude(h[:, lin:] - h[0, lin:]).max())),
         energy_change=float(np.abs(T - T[0]).max()),
         ee_position_error=pos_err,
         ee_velocity_error=vel_err,
-        tracking_error=float(np.abs(q[:, kin.BASE_DOF :] - phi_d).max()) if phi_d is not None else 0.0,
+        tracking_error=float(np.abs(q[:, kin.BASE_CONFIGURATION_DOF :] - phi_d).max()) if phi_d is not None else 0.0,
         peak_torque=tuple(float(x) for x in np.abs(Tau).max(axis=0)),
         max_step_error=float(step_error.max()),
     )
@@ -245,18 +282,21 @@ def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: Simulati
     quintic Hermite interpolant; the metrics always cover the whole run. ``progress``, if
     given, is called with the fraction of the current integration pass done.
     """
-    nb = kin.BASE_DOF
+    kin = kinematics_of(backend.structure)
+    nb = kin.BASE_CONFIGURATION_DOF  # the joints follow the base in q and in qdot, its rate
     n = plan.q.shape[1] - nb
+    if n != sum(backend.structure):
+        raise PlanError(f"the plan has {plan.q.shape[1]} coordinates; this robot has {nb + sum(backend.structure)}")
     if len(plan.t) < 2:
         raise PlanError("the plan has fewer than two points: nothing to simulate")
     t_nodes, phi, phi_dot, phi_ddot = plan.t, plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:]
     if times is not None:
-        t_nodes, phi, phi_dot, phi_ddot = _with_times(plan, np.asarray(times, dtype=float))
+        t_nodes, phi, phi_dot, phi_ddot = _with_times(plan, np.asarray(times, dtype=float), nb)
 
     def reference(interval, s):
         return np.hstack(hermite(t_nodes, phi, phi_dot, phi_ddot, interval, s))
 
-    y0 = np.concatenate([plan.q[0], plan.qdot[0]])
+    y0 = np.concatenate([plan.q[0], np.asarray(kin.velocity_of_rate(plan.q[0], plan.qdot[0]), float).ravel()])
     Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p), progress)
     sim = _observe(backend, p, t_nodes, Y, Tau, phi, options.law, substeps, step_error, plan)
     if times is None:
@@ -279,11 +319,11 @@ def _nearest_node(t_nodes: np.ndarray, times: np.ndarray):
     return pick, np.abs(t_nodes[pick] - times)
 
 
-def _with_times(plan: Plan, times: np.ndarray):
-    """The plan's grid with ``times`` added, and the joint reference (angles, rates, accelerations) there."""
+def _with_times(plan: Plan, times: np.ndarray, nb: int):
+    """The plan's grid with ``times`` added, and the joint reference (angles, rates, accelerations)
+    there; the joints are the columns of q from ``nb`` on."""
     if times.ndim != 1 or len(times) == 0 or np.any(np.diff(times) <= 0) or times[0] < plan.t[0] or times[-1] > plan.t[-1]:
         raise PlanError(f"times must increase and lie within the plan [{plan.t[0]:g}, {plan.t[-1]:g}] s")
-    nb = kin.BASE_DOF
     extra = times[_nearest_node(plan.t, times)[1] > _SNAP * (1 + np.abs(times))]
     interval = np.clip(np.searchsorted(plan.t, extra, side="right") - 1, 0, len(plan.t) - 2)
     while np.any(plan.t[interval + 1] <= plan.t[interval]):  # never a zero-length (boundary) interval
@@ -299,7 +339,7 @@ def _with_times(plan: Plan, times: np.ndarray):
 def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: float = 0.01,
                   options: SimulationOptions = SimulationOptions(law="none")) -> Simulation:
     """Torque-free motion from (q0, v0) for ``duration`` s, sampled every ``dt`` s."""
-    n = len(q0) - kin.BASE_DOF
+    n = len(q0) - kinematics_of(backend.structure).BASE_CONFIGURATION_DOF
     steps = max(1, round(duration / dt))
     t_nodes = np.linspace(0.0, duration, steps + 1)
 

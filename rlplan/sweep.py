@@ -67,6 +67,8 @@ from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_s
 #: results.csv rows are not taken for new ones
 SWEEP_FORMAT = "rlplan-sweep/1"
 STRATEGIES = ("baseline", "A", "B", "C", "optimal")
+#: the sweeps shipped in rlplan/data, loadable by name (``rlplan sweep sweep-iii-c``)
+BUILTIN_SWEEPS = ("sweep-iii-c",)
 #: the paper's case that holds each strategy's segments (as in ``optimal.strategy_plan``)
 STRATEGY_CASES = {"A": "IV-A", "B": "IV-B", "C": "IV-C"}
 #: tables a strategy takes from the case's scenario instead of its paper case
@@ -163,11 +165,12 @@ def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str
 
 # ---------------------------------------------------------------- reading and validation
 
-def load_sweep(path: str | Path, strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
-    """Read and validate a sweep file; ``strategies`` replaces the file's (e.g. from the CLI)."""
-    path = Path(path)
-    document, label = read_document(path)
-    return parse_sweep(document, path.parent, label, strategies, backend)
+def load_sweep(source: str | Path, strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
+    """Read and validate a sweep file or a shipped sweep's name (``BUILTIN_SWEEPS``);
+    ``strategies`` replaces the file's (e.g. from the CLI)."""
+    document, label = read_document(source, BUILTIN_SWEEPS)
+    directory = Path(".") if str(source) in BUILTIN_SWEEPS else Path(source).parent
+    return parse_sweep(document, directory, label, strategies, backend)
 
 
 def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sweep",
@@ -579,11 +582,15 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
                 done[row["key"]] = dict(zip(columns, cells))
                 bar.update()
     except BaseException:
-        for future in futures:
-            future.cancel()
         if own:
-            _stop_workers(executor)
+            # the pool cancels its own pending cases; cancelling them here as well would race
+            # its manager thread, which then fails setting "broken pool" on cancelled futures
+            # (InvalidStateError) when the workers are stopped
             executor.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(executor)
+        else:
+            for future in futures:
+                future.cancel()
         raise
     if own:
         executor.shutdown(wait=True)

@@ -1,7 +1,9 @@
-"""Long runs stop cleanly on Ctrl-C: exit code 130, a one-line message, no partial files."""
+"""Long runs stop cleanly on Ctrl-C: exit code 130, a one-line message, no partial files; an
+interrupted sweep keeps its finished rows and resumes from them."""
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -37,3 +39,28 @@ def test_ctrl_c_stops_cleanly_without_partial_files(command, after, tmp_path, ca
     if out_dir.exists():
         assert _leftovers(out_dir) == []
         assert not (out_dir / "optimal.npz").exists()
+
+
+def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path, cache_dir, paper_backend):
+    """Ctrl-C in the middle of a sweep (8 cases on one worker): exit 130, whole rows only; the
+    same command then computes only the cases that were missing."""
+    from test_sweep import TINY
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    env = {**os.environ, "RLPLAN_CACHE_DIR": str(cache_dir), "MPLBACKEND": "Agg"}
+    command = [sys.executable, "-m", "rlplan.cli", "sweep", "tiny.toml", "--workers", "1", "--out", "out"]
+    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = tmp_path / "out" / "results.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (results.exists() and results.read_text().count("\n") >= 3):
+        time.sleep(0.02)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 130, (process.returncode, err[-2000:])
+    assert "interrupted" in err and "Traceback" not in err
+    rows = list(csv.reader(results.read_text().splitlines()))
+    done = len(rows) - 1
+    assert 2 <= done < 8 and all(len(row) == len(rows[0]) for row in rows)  # no broken row
+    again = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"8 cases: {8 - done} computed, {done} already in" in again.stdout

@@ -92,3 +92,81 @@ def test_the_iii_c_optimum_is_reactionless_in_simulation(iii_c_optimum, paper_ba
     scenario, _, result = iii_c_optimum
     sim = simulate_plan(paper_backend, scenario.robot.parameters(), result.plan, SimulationOptions(law="computed_torque"))
     assert sim.metrics.max_omega_base < 1e-10
+
+
+def test_backing_off_raises_only_the_violated_clearances():
+    from rlplan.collision import Contact
+    from rlplan.optimal import BACK_OFF, _backed_off, _layout, _unpack
+
+    structure = (3, 3)
+    P = np.arange(sum(size for _, size in _layout(structure)), dtype=float)
+    before = {name: value.copy() for name, value in _unpack(P, structure).items()}
+    after = _unpack(_backed_off(P, structure, (Contact("arm1 link 3 / object", 53.3, 54.5, 1e-4),)), structure)
+    for name, value in after.items():
+        np.testing.assert_allclose(value, before[name] + (2e-4 + BACK_OFF if name in ("keep_out", "radius") else 0.0), err_msg=name)
+    assert after["half"].tolist() == before["half"].tolist()
+    after = _unpack(_backed_off(P, structure, (Contact("arm2 link 2 / base", 1.0, 2.0, 3e-3),)), structure)
+    np.testing.assert_allclose(after["base_back_off"], before["base_back_off"] + (6e-3 + BACK_OFF) / before["half"].min())
+    np.testing.assert_array_equal(after["radius"], before["radius"])
+    np.testing.assert_array_equal(P, np.arange(len(P)))  # the caller's parameters are untouched
+
+
+def test_the_end_effector_point_itself_keeps_out_of_the_object(paper_backend):
+    """The hand's tip is a constraint point: with the tip a centimetre inside the object (the
+    grapple point is on the rim), the end-effector row is exactly its clearance, negative."""
+    import casadi as ca
+
+    from rlplan import planar as kin
+    from rlplan.optimal import END_EFFECTOR_CLEARANCE, _configuration, _grasp_pose, _parameters, _transcription, _unpack
+
+    scenario = load_scenario("paper:III-C")
+    obj, q0, structure = scenario.object, scenario.q0, scenario.robot.structure
+    centre = np.asarray(obj.center)
+    outward = np.asarray(obj.grapple[0]) - centre
+    tip = centre + (obj.radius - 0.01) * outward / np.linalg.norm(outward)
+    arm = scenario.robot.arms[0]
+    mount = (q0[0] + arm.mount[0], q0[1] + arm.mount[1])  # the base's start attitude is zero
+    assert q0[2] == 0.0
+    phi = np.concatenate([_grasp_pose(arm, q0, tuple(tip), mount, obj.center, "positive", None), q0[6:]])
+    P = _parameters(scenario, OptimalOptions(), 0, 10.0, 1.0, np.ones(6), 1.0)
+    # the base where the IK put it: the centre of mass of that configuration
+    bodies = kin.bodies(ca.DM(np.concatenate([q0[:3], phi])), ca.DM(scenario.robot.parameters()), structure)
+    _unpack(P, structure)["com"][:] = np.asarray(sum(b.mass * b.position for b in bodies) / sum(b.mass for b in bodies)).ravel()
+    t = _transcription(structure)
+    names = np.array(t.node_names)
+    end_effector = np.asarray(t.node(phi, P)).ravel()[names == END_EFFECTOR_CLEARANCE]
+    assert end_effector.shape == (2,)
+    q = np.asarray(_configuration(ca.DM(phi), _unpack(ca.DM(P), structure), structure)).ravel()
+    x_h = np.asarray(paper_backend["ee_pose"](q, scenario.robot.parameters())).ravel()
+    np.testing.assert_allclose(end_effector, [np.linalg.norm(x_h[3 * a : 3 * a + 2] - centre) - obj.radius for a in range(2)],
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(q[:3], q0[:3], atol=1e-12)
+    np.testing.assert_allclose(end_effector[0], -0.01, atol=1e-9)
+
+
+def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_c_optimum, paper_backend, monkeypatch):
+    """The first verified plan is reported colliding (a stand-in for a link cutting through the
+    object between the NLP's points): the NLP is solved again from its solution with the
+    margins at every quarter point, and that plan is the answer."""
+    import rlplan.optimal as optimal
+    from rlplan.collision import Contact, clearances
+
+    scenario, strategies, first = iii_c_optimum
+    seen = []
+
+    def first_collides(plan, scenario, backend=None):
+        c = clearances(plan, scenario, backend)
+        seen.append(plan)
+        if len(seen) == 1:
+            from dataclasses import replace
+
+            return replace(c, contacts=(Contact("arm1 link 3 / object", 100.0, 101.0, 1e-3),))
+        return c
+
+    monkeypatch.setattr(optimal, "clearances", first_collides)
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
+                      warm_label="C")
+    assert result.success and result.refinements == 1 and len(seen) == 2, result.describe()
+    assert result.plan is seen[1] and "1 refinements" in result.describe()
+    assert np.max(result.plan.residual) < 1e-10 and clearances(result.plan, scenario, paper_backend).collision_free
+    assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import random_state
+from rlplan.errors import PlanError
 from rlplan.planner import plan_segments
-from rlplan.simulator import SimulationOptions, hermite, simulate_free, simulate_plan
+from rlplan.simulator import DIVERGED_FACTOR, SimulationOptions, hermite, simulate_free, simulate_plan
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +128,13 @@ def test_map_columns_refuses_inputs_of_different_widths(paper_backend, III_B, pa
         map_columns(paper_backend, "observe", q[:, :300], v[:, :200], paper.robot.parameters())
     one = map_columns(paper_backend, "observe", q[:, :1], v[:, :300], paper.robot.parameters())
     assert one[0].shape[1] == 300  # a one-column input is a constant beside a varying one
+
+
+def test_a_diverging_step_is_refined_and_a_run_that_still_diverges_says_so(paper, paper_backend):
+    """Damping far beyond any step's stability limit (kd / inertia ~ 1e9 1/s): the first pass
+    blows up, the refinement multiplies the steps by DIVERGED_FACTOR, and when that is not
+    enough the simulator raises, naming the steps it tried, instead of returning non-finite states."""
+    q0, v0 = random_state(paper.robot, 4, speed=0.3)
+    options = SimulationOptions(law="pd", kp=0.0, kd=1e9, max_refinements=1)
+    with pytest.raises(PlanError, match=f"diverged .* up to {DIVERGED_FACTOR} steps per plan interval"):
+        simulate_free(paper_backend, paper.robot.parameters(), q0, v0, duration=0.1, dt=0.01, options=options)

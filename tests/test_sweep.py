@@ -154,7 +154,8 @@ def test_a_strategy_the_scenario_cannot_take_is_refused(tmp_path):
 # ---------------------------------------------------------------- the grid and its keys
 
 def test_the_shipped_sweep():
-    sweep = load_sweep(resources.files("rlplan.data").joinpath("sweep-iii-c.toml"))
+    sweep = load_sweep("sweep-iii-c")  # by name, as `rlplan sweep sweep-iii-c`
+    assert sweep == load_sweep(resources.files("rlplan.data").joinpath("sweep-iii-c.toml"))
     assert sweep.base == "paper:III-C" and sweep.strategies == ("baseline", "A", "B", "optimal")
     assert [a.values for a in sweep.axes] == [(0.0, 0.01, 0.02, 0.03, 0.04), (60.0, 90.0, 120.0, 150.0, 180.0)]
     assert len(sweep.cases()) == 100 and not sweep.simulate
