@@ -145,6 +145,9 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         qdot_, S_ = rate(qq, ww, CC)
         v_ = kin.velocity_of_rate(qq, qdot_)
         seen = f["observe"].call({"q": qq, "v": v_, "p": CC[CC.shape[0] - p.shape[0] :]})
+        # a plan keeps neither momentum nor energy (the simulator measures them): left out, the
+        # SX function does not compute them at all
+        seen = {name: value for name, value in seen.items() if name not in ("h", "T")}
         f[f"{level}_output"] = _fn(f"{tag}_{level}_output", {"q": qq, "w": ww, "C": CC}, {"qdot": qdot_, "S": S_, **seen})
     f["singularity"] = _fn(f"{tag}_singularity", {"q": q, "mask_task": mask_t, "mask_joint": mask_j, "p": p}, indices)
 
