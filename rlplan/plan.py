@@ -9,6 +9,14 @@ import numpy as np
 OK, SINGULAR, INACCURATE = "ok", "singular", "inaccurate"
 
 
+def norms(x: np.ndarray, axis: int) -> np.ndarray:
+    """Euclidean norms along ``axis``: a plan's residual |Htilde_bm phi_dot| over its 1 (plane)
+    or 3 (3-D) rows, a simulation's |omega_b|. hypot instead of sqrt(sum of squares): no
+    underflow at residuals near 1e-160, and a single entry gives exactly its absolute value
+    (the planar figures are unchanged)."""
+    return np.hypot.reduce(np.abs(x), axis=axis)
+
+
 @dataclass(frozen=True)
 class Stop:
     """Why and where a planner stopped early.

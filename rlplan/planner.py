@@ -30,7 +30,7 @@ from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
 from .model import kinematics_of
-from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop
+from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop, norms
 from .profiles import Knot, PiecewiseQuintic
 
 MATRIX = {"task": "Htilde_bh^d", "joint": "Htilde_bm^d"}
@@ -419,15 +419,6 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
     return (t_out, q_out, qdot_out, S_out, err_out, qddot_out, seen), stop
 
 
-def _magnitude(columns: np.ndarray) -> np.ndarray:
-    """The Euclidean norm of each column: |Htilde_bm phi_dot| over its 1 (plane) or 3 (3-D) rows.
-
-    hypot instead of sqrt(sum of squares): no underflow at residuals near 1e-160, and a
-    single row gives exactly its absolute value (the planar residuals are unchanged).
-    """
-    return np.hypot.reduce(np.abs(columns), axis=0)
-
-
 def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
     if not pieces:
         raise PlanError(f"the plan stopped before its first step: {stop.describe() if stop else 'no points'}")
@@ -443,7 +434,7 @@ def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
         t=t, q=q, qdot=qdot, qddot=qddot,
         x_h=out["x_h"].T, xdot_h=out["xdot_h"].T,
         S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"].T,
-        segment=segment, residual=_magnitude(out["residual"]), error=err,
+        segment=segment, residual=norms(out["residual"], axis=0), error=err,
         segments=records, status=stop.reason if stop else OK, stop=stop,
         backend=backend.kind, scenario_hash=scenario_hash,
     )

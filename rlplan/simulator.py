@@ -26,7 +26,7 @@ from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
 from .model import kinematics_of
-from .plan import Plan
+from .plan import Plan, norms
 from .profiles import hermite
 
 LAWS = ("pd", "computed_torque", "none")
@@ -228,12 +228,6 @@ def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C
     return Y, Tau, err, int(m.max())
 
 
-def _magnitude(rows: np.ndarray) -> np.ndarray:
-    """The Euclidean norm of each row; a single column gives exactly its absolute value, so
-    the planar metrics (one angular coordinate) are unchanged."""
-    return np.hypot.reduce(np.abs(rows), axis=1)
-
-
 def _linear_parts(x: np.ndarray, width: int, linear: int) -> np.ndarray:
     """(M, arms, linear): the first ``linear`` entries of each arm's block of ``width`` columns
     (the end-effector position in x_h, its velocity in xdot_h)."""
@@ -254,9 +248,9 @@ def _observe(backend, p, t, Y, Tau, phi_d, law, substeps, step_error, plan: Plan
     else:
         pos_err = vel_err = ()
     metrics = Metrics(
-        max_omega_base=float(_magnitude(v[:, lin : kin.BASE_DOF]).max()),
+        max_omega_base=float(norms(v[:, lin : kin.BASE_DOF], axis=1).max()),
         attitude_drift=float(kin.attitude_change(q[0], q[-1])),
-        momentum_change=(float(np.linalg.norm(h[:, :lin] - h[0, :lin], axis=1).max()), float(_magnitude(h[:, lin:] - h[0, lin:]).max())),
+        momentum_change=(float(np.linalg.norm(h[:, :lin] - h[0, :lin], axis=1).max()), float(norms(h[:, lin:] - h[0, lin:], axis=1).max())),
         energy_change=float(np.abs(T - T[0]).max()),
         ee_position_error=pos_err,
         ee_velocity_error=vel_err,
