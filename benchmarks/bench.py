@@ -62,7 +62,8 @@ import casadi as ca
 from rlplan import PlannerOptions, SegmentSpec, SimulationOptions, load_backend, load_scenario, plan_segments, simulate_plan
 from rlplan.backend import Backend, compiler_identity, default_cache_dir, find_compiler
 from rlplan.coordinates import coordinate_names, mask_of
-from rlplan.functions import CHUNK_STEPS
+from rlplan.calls import schedule
+from rlplan.functions import CHUNK_STEPS, TAIL_STEPS
 from rlplan.model import structure_tag
 from rlplan.robot import Arm, Robot
 
@@ -641,8 +642,14 @@ class _Timed:
         return getattr(self._fn, name)
 
 
-#: the integration chunks (mapaccum of CHUNK_STEPS steps); other "_chunk" functions are column maps
-INTEGRATION_CHUNKS = ("task_chunk", "joint_chunk", "sim_chunk")
+#: the integration chunks (mapaccum of CHUNK_STEPS steps, their tails of TAIL_STEPS) and their
+#: steps per call; other "_chunk" functions are column maps. A tail is counted with its chunk.
+INTEGRATION_CHUNKS = {"task_chunk": CHUNK_STEPS, "joint_chunk": CHUNK_STEPS, "sim_chunk": CHUNK_STEPS,
+                      "task_chunk_tail": TAIL_STEPS, "joint_chunk_tail": TAIL_STEPS}
+
+
+def _chunk_bucket(role: str) -> str:
+    return role.removesuffix("_tail")
 
 
 def instrumented(backend: Backend) -> tuple[Backend, _Ledger]:
@@ -654,8 +661,8 @@ def instrumented(backend: Backend) -> tuple[Backend, _Ledger]:
     roles = {}
     for role, f in backend.functions.items():
         roles[f.name()] = role
-        bucket = role if role in INTEGRATION_CHUNKS else ("single rate calls" if role.endswith("_rate") else "other function calls")
-        functions[role] = _Timed(f, bucket, ledger, CHUNK_STEPS if role in INTEGRATION_CHUNKS else 0)
+        bucket = _chunk_bucket(role) if role in INTEGRATION_CHUNKS else ("single rate calls" if role.endswith("_rate") else "other function calls")
+        functions[role] = _Timed(f, bucket, ledger, INTEGRATION_CHUNKS.get(role, 0))
     timed = dataclasses.replace(backend, functions=functions, calls={})
     original = rlplan_calls.Buffered.__call__
 
@@ -666,8 +673,8 @@ def instrumented(backend: Backend) -> tuple[Backend, _Ledger]:
         finally:
             role = roles.get(self.f.name(), "other function calls")
             if getattr(self, "_ledger", None) is ledger:
-                bucket = role if role in INTEGRATION_CHUNKS else "column maps (outputs, observations)"
-                ledger.add(bucket, time.perf_counter() - t0, CHUNK_STEPS if role in INTEGRATION_CHUNKS else 0)
+                bucket = _chunk_bucket(role) if role in INTEGRATION_CHUNKS else "column maps (outputs, observations)"
+                ledger.add(bucket, time.perf_counter() - t0, INTEGRATION_CHUNKS.get(role, 0))
 
     class TimedBuffered(rlplan_calls.Buffered):
         def __init__(self, f):
@@ -675,6 +682,13 @@ def instrumented(backend: Backend) -> tuple[Backend, _Ledger]:
             self._ledger = ledger
 
         __call__ = timed_call
+
+        def run(self):  # map_columns points the buffer at one block after another and runs it
+            t0 = time.perf_counter()
+            try:
+                super().run()
+            finally:
+                ledger.add("column maps (outputs, observations)", time.perf_counter() - t0)
 
     class Calls(dict):
         def __missing__(self, name):
@@ -872,11 +886,20 @@ def _plan_row(section, name, backend, scenario_q0, segments, p, dt, cfg, c_step,
     samples, (plan, total) = time_runs(once, cfg)
     parts = breakdown(ledger, total, c_step)
     steps = parts["steps"]
-    # steps of one pass without refinement, counted like the ledger: whole chunks per segment
-    one_pass = sum(math.ceil(max(1, round(segment.duration / dt)) / CHUNK_STEPS) * CHUNK_STEPS for segment in segments)
+    # steps of one pass without refinement, counted like the ledger: the chunk and tail calls of
+    # each segment's integration steps (``options.step`` apart, whole output steps, see planner)
+    one_pass = sum(_padded_steps(segment.duration, options) for segment in segments)
     return row(section, name, backend.kind, samples, parts["c_limit_s"], dt=dt, status=plan.status,
                stop=plan.stop.describe() if plan.stop else "", points=len(plan.t), steps=steps, one_pass_steps=one_pass,
                per_step_s=float(np.median(samples)) / steps if steps else None, breakdown=parts, note=note)
+
+
+def _padded_steps(duration: float, options: PlannerOptions) -> int:
+    """Integration steps the chunk calls of one unrefined segment compute, padding included."""
+    base_steps = max(1, round(duration / options.dt))
+    steps = math.ceil(base_steps / max(1, min(base_steps, round(options.step / options.dt))))
+    calls = schedule(steps, (CHUNK_STEPS, TAIL_STEPS))
+    return calls[-1][0] + calls[-1][1]
 
 
 def paper_robot_with(links: int, robot: Robot) -> Robot:

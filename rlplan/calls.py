@@ -3,7 +3,9 @@
 An ordinary call converts every argument to a CasADi matrix and back (tens of microseconds);
 ``Buffered`` binds preallocated column-major arrays to ``Function.buffer()`` once, so a call
 costs about a microsecond plus the function itself. ``map_columns`` evaluates a function over
-any number of columns through its generated fixed-size map (``<name>_chunk``), block by block.
+any number of columns through its generated fixed-size map (``<name>_chunk``), block by block,
+the rest through a shorter map (``<name>_chunk_tail``) where one is generated; ``schedule``
+plans such blocks for any fixed-size function and its tail.
 """
 
 from __future__ import annotations
@@ -34,9 +36,17 @@ class Buffered:
     def bind(self, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
         """Point the buffer at these C-contiguous arrays (each the C-order form of an argument)."""
         for i, x in enumerate(inputs):
-            self._buffer.set_arg(i, memoryview(x.reshape(-1)))
+            self.set_input(i, memoryview(x.reshape(-1)))
         for j, x in enumerate(outputs):
-            self._buffer.set_res(j, memoryview(x.reshape(-1)))
+            self.set_output(j, memoryview(x.reshape(-1)))
+
+    def set_input(self, i: int, view: memoryview) -> None:
+        """Point input ``i`` at a contiguous float64 memoryview of its size."""
+        self._buffer.set_arg(i, view)
+
+    def set_output(self, j: int, view: memoryview) -> None:
+        """Point output ``j`` at a contiguous float64 memoryview of its size."""
+        self._buffer.set_res(j, view)
 
     def run(self) -> None:
         """Evaluate on whatever the buffer points at."""
@@ -64,14 +74,33 @@ def buffered(backend, name: str) -> Buffered:
         return cache[name]
 
 
+def with_tail(backend, name: str) -> list[Buffered]:
+    """The cached calls of the fixed-size function ``name`` and, when the backend has it, of its
+    shorter version ``<name>_tail`` that finishes a run of columns with less padding."""
+    return [buffered(backend, n) for n in (name, f"{name}_tail") if n in backend]
+
+
+def schedule(count: int, widths: tuple[int, ...]) -> list[tuple[int, int]]:
+    """Calls (start, width) covering ``count`` columns with fixed-size functions of ``widths``
+    (largest first): as many of each as fit whole, then one of the smallest for the rest, padded."""
+    calls, start = [], 0
+    for width in widths:
+        while count - start >= width:
+            calls.append((start, width))
+            start += width
+    if start < count:
+        calls.append((start, widths[-1]))
+    return calls
+
+
 def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
     """``name`` evaluated column by column: each input is (rows, M) or one constant column.
 
-    Uses the generated map ``<name>_chunk`` over blocks of its width (the last block padded by
-    repeating its final column, the padding discarded). Outputs are (rows, M).
+    Uses the generated map ``<name>_chunk`` over blocks of its width, and its short version
+    ``<name>_chunk_tail`` (when generated) for the rest; the last block is padded by repeating
+    its final column, the padding discarded. Outputs are (rows, M).
     """
-    call = buffered(backend, f"{name}_chunk")
-    width = call.f.size2_in(0)
+    calls = {call.f.size2_in(0): call for call in with_tail(backend, f"{name}_chunk")}
     columns = [np.shape(x)[1] for x in inputs if np.ndim(x) == 2]
     if not columns:
         raise ValueError(f"{name}: map_columns needs at least one input of shape (rows, M)")
@@ -79,28 +108,50 @@ def map_columns(backend, name: str, *inputs) -> list[np.ndarray]:
     # a 2-D input with one column is a constant when others vary; any other width is an error
     if any(c not in (1, M) for c in columns):
         raise ValueError(f"{name}: inputs have {sorted(set(columns))} columns; each must have {M} or 1")
-    # zero-copy blocks: each input laid out once as the C-order form of its columns (M, rows),
-    # padded to whole blocks by repeating its last column; the buffer is pointed at one block of
-    # inputs and outputs after another, so nothing is copied per block
-    blocks = -(-M // width)
-    laid_out = []
-    for x in inputs:
+    blocks = schedule(M, tuple(calls))
+    # zero-copy blocks: each input read in place as the C-order form of its columns (M, rows)
+    # (a copy only when it is not already laid out so), the last block from a small copy padded
+    # by repeating the last column; the buffer is pointed at one block of inputs and outputs
+    # after another through memoryview slices, so nothing is copied per block
+    alive, varying = [], []  # alive: arrays the buffers point at; varying: (input, its columns as (M, rows))
+    for i, x in enumerate(inputs):
         x = np.asarray(x, dtype=float)
         if np.ndim(x) == 2 and np.shape(x)[1] == M:
-            full = np.empty((blocks * width, x.shape[0]))
-            full[:M] = x.T
-            full[M:] = x[:, -1]
-            laid_out.append((full, True))
-        else:
-            laid_out.append((np.ascontiguousarray(np.broadcast_to(x.reshape(-1), (width, x.size))), False))
-    per = [call.f.size2_out(j) // width for j in range(call.f.n_out())]
-    outs = [np.empty((blocks * width * per[j], call.f.size1_out(j))) for j in range(call.f.n_out())]
+            varying.append((i, np.ascontiguousarray(x.T)))
+            continue
+        for width, call in calls.items():  # one column for every block
+            alive.append(np.ascontiguousarray(np.broadcast_to(x.reshape(-1), (width, x.size))))
+            call.set_input(i, memoryview(alive[-1].reshape(-1)))
+    padded = blocks[-1][0] + blocks[-1][1] if blocks else 0
+    f = next(iter(calls.values())).f
+    per = [f.size2_out(j) // f.size2_in(0) for j in range(f.n_out())]
+    outs = [np.empty((padded * per[j], f.size1_out(j))) for j in range(f.n_out())]
+    in_views = [memoryview(x.reshape(-1)) for _, x in varying]
+    out_views = [memoryview(o.reshape(-1)) for o in outs]
     try:
-        for b in range(blocks):
-            rows = slice(b * width, (b + 1) * width)
-            call.bind([full[rows] if varies else full for full, varies in laid_out],
-                      [o[b * width * per[j] : (b + 1) * width * per[j]] for j, o in enumerate(outs)])
+        for start, width in blocks:
+            call = calls[width]
+            for (i, laid), view in zip(varying, in_views):
+                call.set_input(i, _block(laid, view, start, width, alive))
+            for j, (o, view) in enumerate(zip(outs, out_views)):
+                size = per[j] * o.shape[1]
+                call.set_output(j, view[start * size : (start + width) * size])
             call.run()
     finally:
-        call.restore()
+        for call in calls.values():
+            call.restore()
     return [o[: M * per[j]].T for j, o in enumerate(outs)]
+
+
+def _block(laid: np.ndarray, view: memoryview, start: int, width: int, alive: list) -> memoryview:
+    """Columns ``start : start + width`` of ``laid`` (M, rows), ``view`` its flat memoryview: a slice
+    of it, or past the end a copy padded by repeating the last column (held in ``alive``: the
+    buffer keeps a pointer, not the array)."""
+    rows = laid.shape[1]
+    if start + width <= len(laid):
+        return view[start * rows : (start + width) * rows]
+    out = np.empty((width, rows))
+    out[: len(laid) - start] = laid[start:]
+    out[len(laid) - start :] = laid[-1]
+    alive.append(out)
+    return memoryview(out.reshape(-1))

@@ -26,6 +26,12 @@ from .spatial_robot import SpatialStructure
 
 #: steps per generated integration chunk; longer runs call a chunk repeatedly
 CHUNK_STEPS = 250
+#: steps of the planners' short chunk (``<level>_chunk_tail``) that ends a run, so a run computes
+#: fewer than TAIL_STEPS steps it then discards (a whole chunk's worth without it)
+TAIL_STEPS = 50
+#: columns per call of a plan's output map (``<level>_output_chunk``): a call costs a few
+#: microseconds of binding besides the work, so few wide ones; and of its short tail map
+OUTPUT_WIDTH, OUTPUT_TAIL = 1000, 50
 
 
 def _fn(name: str, inputs: dict, outputs: dict) -> ca.Function:
@@ -118,7 +124,9 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         planners["task"] = rate_function(f"{tag}_task_rate", ex.Htilde_bh, mask_t, N)
     for level, rate in planners.items():
         f[f"{level}_rate"] = rate
-        f[f"{level}_chunk"] = chunk(rk_step(DOPRI5, rate, f"{tag}_{level}_rk"), CHUNK_STEPS, f"{tag}_{level}_chunk")
+        step = rk_step(DOPRI5, rate, f"{tag}_{level}_rk")
+        f[f"{level}_chunk"] = chunk(step, CHUNK_STEPS, f"{tag}_{level}_chunk")
+        f[f"{level}_chunk_tail"] = chunk(step, TAIL_STEPS, f"{tag}_{level}_chunk_tail")
 
     # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
@@ -171,7 +179,10 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
     f["sim_rate"] = sim_rate
     f["sim_chunk"] = chunk(rk_step(DOPRI5, sim_rate, f"{tag}_sim_rk"), CHUNK_STEPS, f"{tag}_sim_chunk")
     # fixed-size maps for evaluating along a whole plan (rlplan.calls.map_columns)
-    for name in ("observe", "inverse_dynamics", "chain_points", "task_output", "joint_output"):
+    for name in ("observe", "inverse_dynamics", "chain_points"):
+        f[f"{name}_chunk"] = f[name].map(f"{tag}_{name}_chunk", "serial", CHUNK_STEPS, [], [])
+    for name in ("task_output", "joint_output"):
         if name in f:
-            f[f"{name}_chunk"] = f[name].map(f"{tag}_{name}_chunk", "serial", CHUNK_STEPS, [], [])
+            f[f"{name}_chunk"] = f[name].map(f"{tag}_{name}_chunk", "serial", OUTPUT_WIDTH, [], [])
+            f[f"{name}_chunk_tail"] = f[name].map(f"{tag}_{name}_chunk_tail", "serial", OUTPUT_TAIL, [], [])
     return f

@@ -24,10 +24,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .backend import Backend
-from .calls import buffered, map_columns
+from .calls import buffered, map_columns, schedule, with_tail
 from .coordinates import coordinate_index, coordinate_names, mask_of
 from .errors import PlanError, ScenarioError
-from .functions import CHUNK_STEPS
 from .integration import DOPRI5
 from .model import kinematics_of
 from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop, norms
@@ -106,8 +105,8 @@ def _coordinates(level: str, backend: Backend, q: np.ndarray, qdot: np.ndarray, 
     if level == "joint":
         base = kin.BASE_CONFIGURATION_DOF
         return q[base:].copy(), qdot[base:].copy()
-    out = backend["observe"](q=q, v=kin.velocity_of_rate(q, qdot), p=p)
-    return np.asarray(out["x_h"]).ravel(), np.asarray(out["xdot_h"]).ravel()
+    out = dict(zip(backend["observe"].name_out(), buffered(backend, "observe")(q, kin.velocity_of_rate(q, qdot), p)))
+    return out["x_h"].ravel(), out["xdot_h"].ravel()
 
 
 def _profiles(spec: SegmentSpec, structure, x0, xdot0, field_name: str) -> dict[int, PiecewiseQuintic]:
@@ -158,10 +157,58 @@ def _xi(xi_dot: XiDot, t: np.ndarray, size: int) -> np.ndarray:
     return xi
 
 
-def _inputs(profiles, xi_dot: XiDot | None, size: int, t: np.ndarray, derivative: bool = False) -> np.ndarray:
-    """w = [u; xi_dot] at times t from the segment start, (len(t), 2*size); its rate when ``derivative``."""
-    w = np.zeros((len(t), 2 * size))
+def _quintic_groups(profiles) -> tuple[list[tuple[list[int], np.ndarray, np.ndarray]], dict[int, object]]:
+    """The piecewise quintics among ``profiles`` grouped by their knot times, as
+    (coordinate indices, knot times, coefficients (6, coordinates, pieces): t0, T, a, b, c, d),
+    and the other profiles, which are evaluated one by one."""
+    groups: dict[tuple[float, ...], list[int]] = {}
+    others = {}
     for i, profile in profiles.items():
+        if type(profile) is PiecewiseQuintic:
+            groups.setdefault(tuple(k.t for k in profile.knots), []).append(i)
+        else:
+            others[i] = profile
+    tables = []
+    for times, columns in groups.items():
+        coefficients = [[(q.t0, q.T, *q.coefficients()) for q in profiles[i].pieces] for i in columns]
+        tables.append((columns, np.array(times), np.array(coefficients).transpose(2, 0, 1)))
+    return tables, others
+
+
+def _quintic_rates(edges: np.ndarray, coefficients: np.ndarray, t: np.ndarray, derivative: bool) -> np.ndarray:
+    """Velocities (accelerations when ``derivative``) of quintics sharing knot times, (coordinates, len(t)).
+
+    The arithmetic of ``Quintic.evaluate`` operation for operation, so the values are the same
+    to the bit; one pass over all coordinates instead of a call (and its three polynomials) each,
+    laid out so that every array operation runs along the times, piece by piece over the
+    stretch of (sorted) times each piece covers.
+    """
+    order = None if np.all(t[1:] >= t[:-1]) else np.argsort(t, kind="stable")
+    times = t if order is None else t[order]
+    # piece i holds knot[i] <= t < knot[i + 1], the first and last also the times outside
+    bounds = [0, *np.searchsorted(times, edges[1:-1], side="left"), len(t)]
+    out = np.empty((coefficients.shape[1], len(t)))
+    for i in range(coefficients.shape[2]):
+        t0, T, a, b, c, d = coefficients[:, :, i : i + 1]
+        s = np.clip((times[bounds[i] : bounds[i + 1]] - t0) / T, 0.0, 1.0)
+        if derivative:
+            out[:, bounds[i] : bounds[i + 1]] = s * (6 * b + s * (12 * c + s * (20 * d))) / T
+        else:
+            out[:, bounds[i] : bounds[i + 1]] = a + s * s * (3 * b + s * (4 * c + s * (5 * d)))
+    if order is not None:
+        out[:, order] = out.copy()
+    return out
+
+
+def _inputs(profiles, xi_dot: XiDot | None, size: int, t: np.ndarray, derivative: bool = False,
+            groups=None) -> np.ndarray:
+    """w = [u; xi_dot] at times t from the segment start, (len(t), 2*size); its rate when ``derivative``.
+    ``groups``: ``_quintic_groups(profiles)`` when already known."""
+    w = np.zeros((len(t), 2 * size))
+    tables, others = groups or _quintic_groups(profiles)
+    for columns, edges, coefficients in tables:
+        w[:, columns] = _quintic_rates(edges, coefficients, t, derivative).T
+    for i, profile in others.items():
         w[:, i] = profile.evaluate(t)[2 if derivative else 1]
     if xi_dot is not None:
         if derivative:  # xi_dot is any user function: central differences, accurate to ~1e-10
@@ -170,6 +217,16 @@ def _inputs(profiles, xi_dot: XiDot | None, size: int, t: np.ndarray, derivative
         else:
             w[:, size:] = _xi(xi_dot, t, size)
     return w
+
+
+Inputs = Callable[[np.ndarray], np.ndarray]
+
+
+def _segment_inputs(profiles, xi_dot: XiDot | None, size: int) -> Inputs:
+    """``_inputs`` of one segment as a function of the times alone, its quintics tabulated once
+    (a segment evaluates its inputs at its start, at the stage times and on the output grid)."""
+    groups = _quintic_groups(profiles)
+    return lambda t: _inputs(profiles, xi_dot, size, t, groups=groups)
 
 
 @dataclass(frozen=True)
@@ -187,33 +244,34 @@ class _Run:
 Progress = Callable[[float], None]
 
 
-def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, t0, t1, steps, options,
+def _integrate(backend: Backend, level: str, q0, inputs: Inputs, mask, p, t0, t1, steps, options,
                threshold: float | None = None, progress: Progress | None = None) -> _Run:
     """DOPRI5 from time t0 to t1 of the segment in ``steps`` equal steps (states after each).
 
-    ``threshold`` on S defaults to the larger of S_min and S_relative times S at t0. The run
-    ends early at the first step whose S falls to the threshold (singular) or whose error
-    estimate exceeds the tolerance (inaccurate); ``bad`` indexes that step's end point.
+    ``inputs(t)`` is the segment's w at times t (``_segment_inputs``). ``threshold`` on S
+    defaults to the larger of S_min and S_relative times S at t0. The run ends early at the
+    first step whose S falls to the threshold (singular) or whose error estimate exceeds the
+    tolerance (inaccurate); ``bad`` indexes that step's end point.
     """
     size = len(mask)
     h = (t1 - t0) / steps
     t = t0 + h * np.arange(steps + 1)
     stage = DOPRI5.sample_times()
-    w_stage = _inputs(profiles, xi_dot, size, (t[:-1, None] + h * stage[None, :]).ravel())
+    w_stage = inputs((t[:-1, None] + h * stage[None, :]).ravel())
     W = w_stage.reshape(steps, len(stage) * 2 * size).T  # column j: step j's stage inputs, stage after stage
     C = np.concatenate([mask, p])
-    rate, chunk = backend[f"{level}_rate"], buffered(backend, f"{level}_chunk")
-    k1, S0 = rate(q0, _inputs(profiles, xi_dot, size, t[:1])[0], C)
+    chunks = {call.f.size2_in(2): call for call in with_tail(backend, f"{level}_chunk")}
+    k, S0 = (x.ravel() for x in buffered(backend, f"{level}_rate")(q0, inputs(t[:1])[0], C))
     if threshold is None:
-        threshold = max(options.S_min, options.S_relative * float(S0)) if np.isfinite(float(S0)) else options.S_min
-    y, k = np.asarray(q0, float), np.asarray(k1).ravel()
-    qs, qdots, Ss, errs = [y[:, None]], [k[:, None]], [np.array([float(S0)])], [np.array([0.0])]
-    for start in range(0, steps, CHUNK_STEPS):
-        block = W[:, start : start + CHUNK_STEPS]
+        threshold = max(options.S_min, options.S_relative * float(S0[0])) if np.isfinite(S0[0]) else options.S_min
+    y = np.asarray(q0, float)
+    qs, qdots, Ss, errs = [y[:, None]], [k[:, None]], [S0], [np.array([0.0])]
+    for start, width in schedule(steps, tuple(chunks)):
+        block = W[:, start : start + width]
         used = block.shape[1]
-        if used < CHUNK_STEPS:  # pad the last chunk by repeating its final inputs; the extra steps are discarded
-            block = np.hstack([block, np.repeat(block[:, -1:], CHUNK_STEPS - used, axis=1)])
-        Y, K, S, E = (o[:, :used] for o in chunk(y, k, block, C, h))
+        if used < width:  # pad the last chunk by repeating its final inputs; the extra steps are discarded
+            block = np.hstack([block, np.repeat(block[:, -1:], width - used, axis=1)])
+        Y, K, S, E = (o[:, :used] for o in chunks[width](y, k, block, C, h))
         qs.append(Y), qdots.append(K), Ss.append(S.ravel()), errs.append(E.ravel())
         y, k = Y[:, -1], K[:, -1]
         if progress is not None:
@@ -223,8 +281,7 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, t0, 
     q, qdot = np.hstack(qs).T, np.hstack(qdots).T
     S, err = np.concatenate(Ss), np.concatenate(errs)
     n_out = len(S)
-    finite = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(qdot), axis=1) & np.isfinite(S) & np.isfinite(err)
-    singular = ~finite | (S <= threshold)
+    singular = _rows_not_finite(q) | _rows_not_finite(qdot) | ~np.isfinite(S) | ~np.isfinite(err) | (S <= threshold)
     inaccurate = err > options.tolerance
     bad_s = int(np.argmax(singular)) if singular.any() else None
     bad_e = int(np.argmax(inaccurate)) if inaccurate.any() else None
@@ -236,7 +293,7 @@ def _integrate(backend: Backend, level: str, q0, profiles, xi_dot, mask, p, t0, 
     return _Run(t[:n_out], q, qdot, S, err, bad, reason, threshold)
 
 
-def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration, steps, options, progress,
+def _integrate_adaptive(backend, level, q0, inputs: Inputs, mask, p, duration, steps, options, progress,
                         locate_step: float) -> _Run:
     """The segment in ``steps`` equal steps, halving the step from wherever the error estimate
     exceeds the tolerance, for what remains of the segment (up to ``max_refinements`` times).
@@ -251,7 +308,7 @@ def _integrate_adaptive(backend, level, q0, profiles, xi_dot, mask, p, duration,
     for refinement in range(options.max_refinements + 1):
         n = max(1, math.ceil((duration - t0) / h - 1e-9))
         report = None if progress is None else (lambda f, a=t0: progress((a + f * (duration - a)) / duration))
-        run = _integrate(backend, level, q, profiles, xi_dot, mask, p, t0, duration, n, options, threshold, report)
+        run = _integrate(backend, level, q, inputs, mask, p, t0, duration, n, options, threshold, report)
         threshold = run.threshold
         first = 1 if arrays["t"] else 0  # a continuation starts on the previous part's last point
         # retry from the last good point with half the step: to meet the tolerance, or to place a
@@ -334,10 +391,11 @@ def plan_segments(
         if progress is not None:
             total = sum(seg.duration for seg in segments)
             report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
-        run = _integrate_adaptive(backend, spec.level, q, profiles, spec.xi_dot, mask, p, spec.duration,
+        inputs = _segment_inputs(profiles, spec.xi_dot, len(mask))
+        run = _integrate_adaptive(backend, spec.level, q, inputs, mask, p, spec.duration,
                                   math.ceil(base_steps / per_step), options, report, spec.duration / base_steps)
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1
-        piece, stop_here = _dense_output(backend, spec, profiles, mask, p, run, base_steps)
+        piece, stop_here = _dense_output(backend, spec, inputs, mask, p, run, base_steps)
         if stop_here is not None:  # the output grid found S below the threshold between steps
             run = replace(run, bad=stop_here[0], reason=SINGULAR)
         if piece is not None:
@@ -357,23 +415,60 @@ def plan_segments(
     return _assemble(backend, p, pieces, tuple(records), stop, scenario_hash)
 
 
+#: output points interpolated at a time: a block's gathered coefficients stay in cache
+_HERMITE_BLOCK = 1024
+
+
 def _hermite(t_nodes, y, ydot, t):
-    """Cubic Hermite interpolation of y (rows at t_nodes) with slopes ydot, at times t.
+    """Cubic Hermite interpolation of y (rows at t_nodes) with slopes ydot, at sorted times t.
 
     Each interval's cubic is turned into power coefficients once and evaluated by Horner's
-    rule after one gather (a plan interpolates 12,001 points of 9 columns).
+    rule (a plan interpolates 12,001 points of 9 columns), block by block of times; the work
+    is laid out by column, (columns, times), so every array operation runs along the times.
     """
-    h = np.diff(t_nodes)[:, None]
-    rise = y[1:] - y[:-1]
-    slope_a, slope_b = h * ydot[:-1], h * ydot[1:]
-    cubic = np.stack([y[:-1], slope_a, 3 * rise - 2 * slope_a - slope_b, slope_a + slope_b - 2 * rise], axis=1)
-    k = np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, len(t_nodes) - 2)
-    s = ((t - t_nodes[k]) / h[k, 0])[:, None]
-    c = cubic[k]
-    return c[:, 0] + s * (c[:, 1] + s * (c[:, 2] + s * c[:, 3]))
+    h = np.diff(t_nodes)
+    y, ydot = y.T, ydot.T
+    rise = y[:, 1:] - y[:, :-1]
+    slope_a, slope_b = h * ydot[:, :-1], h * ydot[:, 1:]
+    cubic = np.stack([y[:, :-1], slope_a, 3 * rise - 2 * slope_a - slope_b, slope_a + slope_b - 2 * rise])
+    interval = _interval_of(t_nodes, t)
+    out = np.empty((len(t), y.shape[0]))
+    for start in range(0, len(t), _HERMITE_BLOCK):
+        times, k = t[start : start + _HERMITE_BLOCK], interval[start : start + _HERMITE_BLOCK]
+        out[start : start + len(k)] = _horner(np.take(cubic, k, axis=2), (times - t_nodes[k]) / h[k]).T
+    return out
 
 
-def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
+def _horner(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """c[0] + s (c[1] + s (c[2] + s c[3])), the same operations in the same order, in place."""
+    out = c[3] * s
+    for power in (2, 1, 0):
+        out += c[power]
+        if power:
+            out *= s
+    return out
+
+
+def _interval_of(t_nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the interval [t_nodes[k], t_nodes[k + 1]) holding each of the sorted times t
+    (the first or last interval for times outside them)."""
+    return np.clip(_sorted_search(t_nodes, t, "right") - 1, 0, len(t_nodes) - 2)
+
+
+def _sorted_search(a: np.ndarray, v: np.ndarray, side: str) -> np.ndarray:
+    """``np.searchsorted(a, v, side)`` for sorted v: the few entries of a are located among the
+    many of v (a plan's output times are ten times its steps), and the counts spread back."""
+    starts = np.searchsorted(v, a, side="left" if side == "right" else "right")
+    return np.repeat(np.arange(len(a) + 1), np.diff(starts, prepend=0, append=len(v)))
+
+
+def _rows_not_finite(x: np.ndarray) -> np.ndarray | bool:
+    """Which rows of x hold a NaN or infinity (False for all when none does, the usual case,
+    without the row-by-row reduction)."""
+    return False if np.isfinite(x).all() else ~np.all(np.isfinite(x), axis=1)
+
+
+def _dense_output(backend, spec, inputs: Inputs, mask, p, run: _Run, base_steps: int):
     """The segment on its output grid, from the integration steps.
 
     Configurations between steps come from the cubic Hermite interpolant of the steps' states
@@ -395,15 +490,14 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
         t_out, q_out = run.t[:1], run.q[:1]
     else:
         q_out = _hermite(run.t[: last + 1], run.q[: last + 1], run.qdot[: last + 1], t_out)
-    size = len(mask)
     names = backend[f"{spec.level}_output"].name_out()
     seen = dict(zip(names, map_columns(backend, f"{spec.level}_output", q_out.T,
-                                       _inputs(profiles, spec.xi_dot, size, t_out).T, np.concatenate([mask, p]))))
+                                       inputs(t_out).T, np.concatenate([mask, p]))))
     qdot_out, S_out = seen.pop("qdot").T, seen.pop("S").ravel()
-    step_of = np.clip(np.searchsorted(run.t, t_out, side="left"), 0, len(run.t) - 1)
+    step_of = np.clip(_sorted_search(run.t, t_out, "left"), 0, len(run.t) - 1)
     err_out = run.err[step_of]
     stop = None
-    below = np.flatnonzero(~np.isfinite(S_out) | (S_out <= run.threshold) | ~np.all(np.isfinite(qdot_out), axis=1))
+    below = np.flatnonzero(~np.isfinite(S_out) | (S_out <= run.threshold) | _rows_not_finite(qdot_out))
     if len(below):
         cut = int(below[0])
         stop = (int(step_of[cut]), float(t_out[cut]), q_out[max(cut - 1, 0)].copy(),
@@ -413,28 +507,57 @@ def _dense_output(backend, spec, profiles, mask, p, run: _Run, base_steps: int):
         t_out, q_out, qdot_out, S_out, err_out = t_out[:cut], q_out[:cut], qdot_out[:cut], S_out[:cut], err_out[:cut]
         seen = {k: v[:, : cut * (v.shape[1] // len(step_of))] for k, v in seen.items()}
     if len(t_out) > 1:
-        qddot_out = np.gradient(qdot_out, t_out, axis=0, edge_order=2 if len(t_out) > 2 else 1)
+        qddot_out = _gradient(qdot_out, t_out)
     else:
         qddot_out = np.zeros_like(qdot_out)
     return (t_out, q_out, qdot_out, S_out, err_out, qddot_out, seen), stop
 
 
+def _gradient(f: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``np.gradient(f, t, axis=0, edge_order=2)`` (edge order 1 for two rows) to the bit.
+
+    On unevenly spaced t, NumPy's own second-order formulas, evaluated into one array rather
+    than through five temporaries of f's size (a plan differentiates 12,001 rows); NumPy itself
+    for evenly spaced t, which it treats apart, and for fewer than three rows.
+    """
+    dx = np.diff(t)
+    if len(t) < 3 or (dx == dx[0]).all():
+        return np.gradient(f, t, axis=0, edge_order=2 if len(t) > 2 else 1)
+    out = np.empty_like(f)
+    dx1, dx2 = dx[:-1, None], dx[1:, None]
+    inner, term = out[1:-1], np.empty_like(f[1:-1])
+    np.multiply(-(dx2) / (dx1 * (dx1 + dx2)), f[:-2], out=inner)
+    np.multiply((dx2 - dx1) / (dx1 * dx2), f[1:-1], out=term)
+    inner += term
+    np.multiply(dx1 / (dx2 * (dx1 + dx2)), f[2:], out=term)
+    inner += term
+    dx1, dx2 = dx[0], dx[1]
+    out[0] = (-(2.0 * dx1 + dx2) / (dx1 * (dx1 + dx2))) * f[0] + ((dx1 + dx2) / (dx1 * dx2)) * f[1] \
+        + (-dx1 / (dx2 * (dx1 + dx2))) * f[2]
+    dx1, dx2 = dx[-2], dx[-1]
+    out[-1] = (dx2 / (dx1 * (dx1 + dx2))) * f[-3] + (-(dx2 + dx1) / (dx1 * dx2)) * f[-2] \
+        + ((2.0 * dx2 + dx1) / (dx2 * (dx1 + dx2))) * f[-1]
+    return out
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    """The parts stacked row after row; a single part as it is (most plans have one segment)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
     if not pieces:
         raise PlanError(f"the plan stopped before its first step: {stop.describe() if stop else 'no points'}")
-    t = np.concatenate([piece[1] for piece in pieces])
-    q = np.vstack([piece[2] for piece in pieces])
-    qdot = np.vstack([piece[3] for piece in pieces])
-    S = np.concatenate([piece[4] for piece in pieces])
-    err = np.concatenate([piece[5] for piece in pieces])
-    qddot = np.vstack([piece[6] for piece in pieces])
+    t, q, qdot, S, err, qddot = (_joined([piece[i] for piece in pieces]) for i in range(1, 7))
     segment = np.concatenate([np.full(len(piece[1]), piece[0]) for piece in pieces])
-    out = {k: np.hstack([piece[7][k] for piece in pieces]) for k in pieces[0][7]}
+    # the observations by point, (M, rows): the C-order form of the maps' outputs, joined
+    # without a transposing copy
+    out = {k: _joined([piece[7][k].T for piece in pieces]) for k in pieces[0][7]}
     return Plan(
         t=t, q=q, qdot=qdot, qddot=qddot,
-        x_h=out["x_h"].T, xdot_h=out["xdot_h"].T,
-        S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"].T,
-        segment=segment, residual=norms(out["residual"], axis=0), error=err,
+        x_h=out["x_h"], xdot_h=out["xdot_h"],
+        S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"],
+        segment=segment, residual=norms(out["residual"], axis=1), error=err,
         segments=records, status=stop.reason if stop else OK, stop=stop,
         backend=backend.kind, scenario_hash=scenario_hash,
     )
