@@ -40,13 +40,14 @@ ARM_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 # ---------------------------------------------------------------- helpers
 
-def _new_axes(ax, figsize=(6.4, 4.2)):
-    """``ax`` and its figure, or a new Figure (Agg canvas, no pyplot) with one axes."""
+def _new_axes(ax, figsize=(6.4, 4.2), projection: str | None = None):
+    """``ax`` and its figure, or a new Figure (Agg canvas, no pyplot) with one axes
+    (``projection="3d"``: a 3-D one)."""
     if ax is not None:
         return ax.figure, ax
     fig = Figure(figsize=figsize, layout="constrained")
     FigureCanvasAgg(fig)
-    return fig, fig.add_subplot()
+    return fig, fig.add_subplot(projection=projection)
 
 
 def _n_arms(x_h: np.ndarray) -> int:

@@ -269,8 +269,9 @@ def _spatial_robot(table, path: str, folder: Path | None) -> SpatialRobot:
     for key in ("base", "arms"):
         if key not in t:
             raise ScenarioError(f"{path}.{key}", "is required")
-    b = _check_keys(t["base"], f"{path}.base", {"mass", "inertia"}, {"mass", "inertia"})
-    base = _wrapped(lambda: SpatialBase(_number(b["mass"], f"{path}.base.mass"), _matrix3(b["inertia"], f"{path}.base.inertia")), f"{path}.base")
+    b = _check_keys(t["base"], f"{path}.base", {"mass", "inertia", "size"}, {"mass", "inertia"})
+    base = _wrapped(lambda: SpatialBase(_number(b["mass"], f"{path}.base.mass"), _matrix3(b["inertia"], f"{path}.base.inertia"),
+                                        _optional_vector(b, "size", f"{path}.base")), f"{path}.base")
     if not isinstance(t["arms"], list) or not t["arms"]:
         raise ScenarioError(f"{path}.arms", "must be a non-empty list of arms")
     arms = []
@@ -620,10 +621,14 @@ def _rate_vector(t: dict, key: str, path: str) -> tuple[float, float, float]:
     return tuple(math.radians(x) for x in _vector(t[f"{key}_deg"], f"{path}.{key}_deg", 3))
 
 
+def _optional_vector(table: dict, key: str, path: str) -> tuple[float, float, float] | None:
+    return _vector(table[key], f"{path}.{key}", 3) if key in table else None
+
+
 def _tumbling_object(table, n_arms: int, path="object") -> TumblingObject:
     """``kind = "tumbling"``: a torque-free rigid body and one grapple frame per arm."""
     t = _check_keys(table, path, {"kind", "mass", "inertia", "omega", "omega_deg", "attitude_quaternion", "center", "velocity",
-                                  "grapple"}, {"kind", "mass", "inertia", "grapple"})
+                                  "grapple", "size"}, {"kind", "mass", "inertia", "grapple"})
     _string(t["kind"], f"{path}.kind", ("tumbling",))
     if not isinstance(t["grapple"], list) or len(t["grapple"]) != n_arms:
         raise ScenarioError(f"{path}.grapple", f"must list one grapple frame per arm ({n_arms})")
@@ -636,7 +641,8 @@ def _tumbling_object(table, n_arms: int, path="object") -> TumblingObject:
     return _wrapped(lambda: TumblingObject(
         _number(t["mass"], f"{path}.mass"), _matrix3(t["inertia"], f"{path}.inertia"), _rate_vector(t, "omega", path), tuple(grapple),
         _quaternion(t.get("attitude_quaternion", [0.0, 0.0, 0.0, 1.0]), f"{path}.attitude_quaternion"),
-        _vector(t.get("center", [0.0, 0.0, 0.0]), f"{path}.center", 3), _vector(t.get("velocity", [0.0, 0.0, 0.0]), f"{path}.velocity", 3)),
+        _vector(t.get("center", [0.0, 0.0, 0.0]), f"{path}.center", 3), _vector(t.get("velocity", [0.0, 0.0, 0.0]), f"{path}.velocity", 3),
+        _optional_vector(t, "size", path)),
         path)
 
 

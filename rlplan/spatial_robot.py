@@ -66,6 +66,15 @@ def check_vector3(value, field_name: str) -> Vector3:
     return tuple(_finite(x, f"{field_name}[{i}]") for i, x in enumerate(value))
 
 
+def check_size(value, field_name: str) -> None:
+    """None, or three positive edge lengths (m)."""
+    if value is None:
+        return
+    check_vector3(value, field_name)
+    for i, x in enumerate(value):
+        _positive(x, f"{field_name}[{i}]")
+
+
 def _matrix3(value, field_name: str) -> np.ndarray:
     _require(len(value) == 3 and all(len(row) == 3 for row in value), field_name, f"must be a 3 x 3 matrix, got {value!r}")
     return np.array([[_finite(x, f"{field_name}[{i}][{j}]") for j, x in enumerate(row)] for i, row in enumerate(value)])
@@ -150,14 +159,18 @@ class SpatialArm:
 
 @dataclass(frozen=True)
 class SpatialBase:
-    """The floating base (satellite): mass (kg) and inertia tensor (kg m^2) about its CoM, base frame."""
+    """The floating base (satellite): mass (kg) and inertia tensor (kg m^2) about its CoM, base
+    frame; size: the edge lengths (m) of the box it occupies, centred on its CoM and along the
+    base axes (None: no shape, nothing to collide with)."""
 
     mass: float
     inertia: Matrix3
+    size: Vector3 | None = None
 
     def __post_init__(self) -> None:
         _positive(self.mass, "mass")
         check_inertia(self.inertia, "inertia")
+        check_size(self.size, "size")
 
 
 @dataclass(frozen=True)

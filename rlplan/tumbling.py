@@ -28,7 +28,7 @@ import numpy as np
 from .integration import DOPRI5, chunk, rk_step
 from .robot import _finite, _positive, _require
 from .rotations import normalized, quaternion_rate_body, rotation_matrix
-from .spatial_robot import IDENTITY, Matrix3, Vector3, check_inertia, check_rotation, check_vector3, inertia_entries
+from .spatial_robot import IDENTITY, Matrix3, Vector3, check_inertia, check_rotation, check_size, check_vector3, inertia_entries
 
 #: steps per integration chunk
 STEPS = 200
@@ -59,6 +59,8 @@ class TumblingObject:
     attitude : quaternion [x, y, z, w] at t = 0 (normalized)
     center : m, the CoM at t = 0, world frame
     velocity : m/s, the CoM's constant velocity, world frame
+    size : m, the edge lengths of the box it occupies along its body axes, centred on its CoM
+        (None: no shape, nothing to collide with)
     """
 
     mass: float
@@ -68,9 +70,11 @@ class TumblingObject:
     attitude: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     center: Vector3 = (0.0, 0.0, 0.0)
     velocity: Vector3 = (0.0, 0.0, 0.0)
+    size: Vector3 | None = None
 
     def __post_init__(self) -> None:
         _positive(self.mass, "mass")
+        check_size(self.size, "size")
         check_inertia(self.inertia, "inertia")
         for name in ("omega", "center", "velocity"):
             check_vector3(getattr(self, name), name)

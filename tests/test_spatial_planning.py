@@ -8,12 +8,11 @@ compiling the (7, 7) functions takes minutes.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 
 from rlplan import spatial
+from rlplan.capture import dependent_joints
 from rlplan.backend import load_backend
 from rlplan.coordinates import coordinate_names
 from rlplan.errors import PlanError, ScenarioError
@@ -34,13 +33,6 @@ def shipped():
 @pytest.fixture(scope="module")
 def backend(shipped):
     return load_backend(shipped.robot.structure, prefer="casadi")
-
-
-def dependent_joints(backend, shipped) -> tuple[int, ...]:
-    """The three joints whose 3 x 3 block of Htilde_bm is best conditioned at the start (largest
-    |det|, which is S of that block, eq 14): the dependent rates are a solve with it."""
-    Ht = np.asarray(backend["reaction_rows"](q=shipped.q0, p=shipped.robot.parameters())["Htilde_bm"])
-    return max(itertools.combinations(range(Ht.shape[1]), 3), key=lambda c: abs(np.linalg.det(Ht[:, c])))
 
 
 def joint_segment(backend, shipped, duration: float) -> SegmentSpec:
@@ -86,8 +78,10 @@ def test_joint_plan_is_reactionless_at_every_output_point(plan, backend, shipped
     for q, qdot in zip(plan.q[::50], plan.qdot[::50]):
         v = np.asarray(spatial.velocity_of_rate(q, qdot)).ravel()
         assert np.abs(np.asarray(backend["momentum"](q=q, v=v, p=p)["h"])).max() <= 1e-10
-    # the reaction is cancelled, not absent: the base translates and the dependent joints move
-    assert np.abs(v_b[:, 0:3]).max() > 1e-4
+    # the reaction is cancelled, not absent: the base translates (the arms' 92 kg against the
+    # servicer's 1592: about 6 % of the links' speeds, which here reach a few mm/s) and the
+    # dependent joints move
+    assert np.abs(v_b[:, 0:3]).max() > 3e-5
     dependent = [NB + i for i in dependent_joints(backend, shipped)]
     assert np.ptp(plan.q[:, dependent], axis=0).min() > 1e-3
     assert plan.S.min() > 0.5 * plan.S[0]

@@ -66,7 +66,10 @@ def _edited(tmp_path, old: str, new: str):
     ("omega_deg = [1.2, -0.9, 1.7]", "omega_deg = [1.2, -0.9, 1.7]\nomega = [0.0, 0.0, 0.1]", "object.omega", "exactly one"),
     ("mass = 600.0", "mass = -600.0", "object.mass", "positive"),
     ('  { name = "g2"', '  { name = "g3", position = [0.0, 0.0, 0.0] },\n  { name = "g2"', "object.grapple", "one grapple frame per arm"),
-    ("frame_angle_deg = -90.0", "frame_angle_deg = -90.0, frame_quaternion = [0.0, 0.0, 0.0, 1.0]", "object.grapple[1].frame_axis", "not both"),
+    ("position = [0.0, 0.35, -0.3] }", "position = [0.0, 0.35, -0.3], frame_axis = [1.0, 0.0, 0.0], frame_angle_deg = 90.0, "
+     "frame_quaternion = [0.0, 0.0, 0.0, 1.0] }", "object.grapple[1].frame_axis", "not both"),
+    ("size = [1.2, 0.8, 0.6]", "size = [1.2, 0.0, 0.6]", "object.size[1]", "positive"),
+    ("size = [2.0, 2.0, 2.0]", "size = [2.0, 2.0]", "robot.base.size", "3"),
     ("joints = [0.0, 0.5,", "joints = [0.5,", "start.joints", "14 numbers"),
     ("capture_time = 60.0", "capture_time = 0.0", "capture_time", "positive"),
     ("base_quaternion = [0.0, 0.0, 0.0, 1.0]", "base_quaternion = [0.0, 0.0, 0.0, 0.0]", "start.base_quaternion", "zero"),
