@@ -77,3 +77,19 @@ def random_state(robot: Robot, seed: int, speed: float = 1.0):
     q = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi, 1), rng.uniform(-math.pi, math.pi, n)])
     v = speed * rng.normal(size=3 + n)
     return q, v
+
+
+@pytest.fixture(scope="session")
+def shipped():
+    """The shipped spatial scenario: two 7-DOF arms and a tumbling box."""
+    from rlplan.scenario import load_spatial_scenario
+
+    return load_spatial_scenario("spatial")
+
+
+@pytest.fixture(scope="session")
+def spatial_backend(shipped):
+    """The shipped spatial robot's functions in process (compiling its C takes minutes)."""
+    from rlplan.backend import load_backend
+
+    return load_backend(shipped.robot.structure, prefer="casadi")

@@ -10,15 +10,8 @@ import numpy as np
 import pytest
 
 from rlplan import capture, spatial
-from rlplan.backend import load_backend
 from rlplan.errors import ScenarioError
-from rlplan.scenario import load_spatial_scenario
 from rlplan.tumbling import tumble
-
-
-@pytest.fixture(scope="module")
-def shipped():
-    return load_spatial_scenario("spatial")
 
 
 def _with_arms(scenario, links_per_arm: int):
@@ -66,9 +59,9 @@ def test_box_signed_distance_matches_a_brute_force_distance():
     assert np.any(inside) and np.any(~inside)
 
 
-def test_grasp_configuration_puts_each_hand_on_its_grapple_frame(shipped):
+def test_grasp_configuration_puts_each_hand_on_its_grapple_frame(shipped, spatial_backend):
     q = capture.grasp_configuration(shipped)
-    b = load_backend(shipped.robot.structure, prefer="casadi")
+    b = spatial_backend
     p = shipped.robot.parameters()
     x_h = np.asarray(b["ee_pose"](q, p)).ravel()
     pose, twist = tumble(shipped.object, shipped.capture_time).capture_target(shipped.capture_time)
@@ -102,10 +95,10 @@ def test_capture_errors_are_zero_on_the_frame_and_measure_each_row():
     assert errors == pytest.approx({"position": 0.5, "orientation": 0.1, "velocity": 0.3, "angular velocity": 0.4}, abs=1e-12)
 
 
-def test_plan_clearance_sees_the_object_moved_onto_the_arm(shipped):
+def test_plan_clearance_sees_the_object_moved_onto_the_arm(shipped, spatial_backend):
     from tests.test_spatial_planning import plan_of
 
-    b = load_backend(shipped.robot.structure, prefer="casadi")
+    b = spatial_backend
     plan = plan_of(b, shipped, 2.0)
     motion = tumble(shipped.object, 2.0)
     clear = capture.plan_clearance(plan, shipped, b, motion, link_radius=0.06)
@@ -120,10 +113,10 @@ def test_plan_clearance_sees_the_object_moved_onto_the_arm(shipped):
     assert capture.plan_clearance(plan, bare, b, motion, link_radius=0.06) == np.inf
 
 
-def test_dependent_joints_at_both_ends_are_the_best_worst_case_block(shipped):
+def test_dependent_joints_at_both_ends_are_the_best_worst_case_block(shipped, spatial_backend):
     import itertools
 
-    b = load_backend(shipped.robot.structure, prefer="casadi")
+    b = spatial_backend
     p = shipped.robot.parameters()
     goal = capture.grasp_configuration(shipped)
     chosen = capture.dependent_joints(b, shipped, goal)
@@ -138,10 +131,10 @@ def test_dependent_joints_at_both_ends_are_the_best_worst_case_block(shipped):
     assert capture.dependent_joints(b, shipped) == max(relative[0], key=relative[0].get)
 
 
-def test_spatial_energy_is_the_integral_of_the_inverse_dynamics_torques(shipped):
+def test_spatial_energy_is_the_integral_of_the_inverse_dynamics_torques(shipped, spatial_backend):
     from tests.test_spatial_planning import plan_of
 
-    b = load_backend(shipped.robot.structure, prefer="casadi")
+    b = spatial_backend
     plan = plan_of(b, shipped, 2.0)
     p = shipped.robot.parameters()
     tau = []

@@ -1,6 +1,6 @@
 """The spatial figures: the 3-D capture view, the capture errors, |omega_b|, the momentum, the
 reused planar plots, and the set of PNG files, on one short joint-level plan of the shipped
-two-arm spatial robot (in-process CasADi backend: compiling the 7+7 robot takes minutes)."""
+two-arm spatial robot (in-process CasADi spatial_backend: compiling the 7+7 robot takes minutes)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from test_spatial_planning import joint_segment  # noqa: E402
 
 from rlplan import spatial  # noqa: E402
 from rlplan import spatial_figures as sf  # noqa: E402
-from rlplan.backend import load_backend  # noqa: E402
 from rlplan.planner import PlannerOptions, plan_segments  # noqa: E402
 from rlplan.rotations import quaternion_rate_world  # noqa: E402
 from rlplan.scenario import load_spatial_scenario  # noqa: E402
@@ -32,26 +31,16 @@ EXPECTED = ["capture_3d", "base_rate", "momentum", "torques_arm1", "torques_arm2
 
 
 @pytest.fixture(scope="module")
-def shipped():
-    return load_spatial_scenario("spatial")
-
-
-@pytest.fixture(scope="module")
-def backend(shipped):
-    return load_backend(shipped.robot.structure, prefer="casadi")
-
-
-@pytest.fixture(scope="module")
-def plan(backend, shipped):
-    plan = plan_segments(backend, shipped.robot.parameters(), shipped.q0, (joint_segment(backend, shipped, DURATION),),
+def plan(spatial_backend, shipped):
+    plan = plan_segments(spatial_backend, shipped.robot.parameters(), shipped.q0, (joint_segment(spatial_backend, shipped, DURATION),),
                          PlannerOptions(dt=0.05), scenario_hash=shipped.hash)
     assert plan.ok and plan.q.shape == (101, 21)
     return plan
 
 
 @pytest.fixture(scope="module")
-def sim(backend, shipped, plan):
-    return simulate_plan(backend, shipped.robot.parameters(), plan, SimulationOptions(law="computed_torque"))
+def sim(spatial_backend, shipped, plan):
+    return simulate_plan(spatial_backend, shipped.robot.parameters(), plan, SimulationOptions(law="computed_torque"))
 
 
 @pytest.fixture(scope="module")
@@ -148,8 +137,8 @@ def _without_sizes(scenario):
     return dataclasses.replace(scenario, robot=robot, object=dataclasses.replace(scenario.object, size=None))
 
 
-def test_capture_3d_draws_paths_robot_base_object_and_grapple_frames(plan, shipped, backend, motion):
-    fig = sf.plot_capture_3d(plan, _without_sizes(shipped), backend, snapshots=4, capture_time=CAPTURE, tumbling=motion)
+def test_capture_3d_draws_paths_robot_base_object_and_grapple_frames(plan, shipped, spatial_backend, motion):
+    fig = sf.plot_capture_3d(plan, _without_sizes(shipped), spatial_backend, snapshots=4, capture_time=CAPTURE, tumbling=motion)
     fig.canvas.draw()
     ax = fig.axes[0]
     assert ax.name == "3d" and len(fig.axes) == 1
@@ -186,10 +175,10 @@ def test_capture_3d_draws_paths_robot_base_object_and_grapple_frames(plan, shipp
     assert [ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()] == ["X (m)", "Y (m)", "Z (m)"]
 
 
-def test_capture_3d_uses_described_sizes_and_checks_its_arguments(plan, shipped, backend, motion):
+def test_capture_3d_uses_described_sizes_and_checks_its_arguments(plan, shipped, spatial_backend, motion):
     robot = dataclasses.replace(shipped.robot, base=dataclasses.replace(shipped.robot.base, size=(2.0, 1.5, 1.0)))
     scenario = dataclasses.replace(shipped, robot=robot, object=dataclasses.replace(shipped.object, size=(1.0, 0.5, 0.25)))
-    fig = sf.plot_capture_3d(plan, scenario, backend, snapshots=2, capture_time=CAPTURE, tumbling=motion)
+    fig = sf.plot_capture_3d(plan, scenario, spatial_backend, snapshots=2, capture_time=CAPTURE, tumbling=motion)
     base = _edges(_lines(fig, "base")[0])
     np.testing.assert_allclose(sorted(np.linalg.norm(base[:, 1] - base[:, 0], axis=1)), [1.0] * 4 + [1.5] * 4 + [2.0] * 4,
                                rtol=1e-12)
@@ -198,14 +187,14 @@ def test_capture_3d_uses_described_sizes_and_checks_its_arguments(plan, shipped,
                                rtol=1e-12)
     assert len(_lines(fig, "arm1-snapshot")) == 2
     with pytest.raises(ValueError, match="snapshots"):
-        sf.plot_capture_3d(plan, shipped, backend, snapshots=1, capture_time=CAPTURE, tumbling=motion)
+        sf.plot_capture_3d(plan, shipped, spatial_backend, snapshots=1, capture_time=CAPTURE, tumbling=motion)
     flat = Figure().add_subplot()
     with pytest.raises(ValueError, match="3-D axes"):
-        sf.plot_capture_3d(plan, shipped, backend, ax=flat, capture_time=CAPTURE, tumbling=motion)
+        sf.plot_capture_3d(plan, shipped, spatial_backend, ax=flat, capture_time=CAPTURE, tumbling=motion)
     with pytest.raises(ValueError, match="tumbling motion ends"):
-        sf.plot_capture_3d(plan, shipped, backend, capture_time=DURATION + 1.0, tumbling=motion)
+        sf.plot_capture_3d(plan, shipped, spatial_backend, capture_time=DURATION + 1.0, tumbling=motion)
     ax3d = Figure().add_subplot(projection="3d")
-    assert sf.plot_capture_3d(plan, shipped, backend, ax=ax3d, capture_time=CAPTURE, tumbling=motion) is ax3d.figure
+    assert sf.plot_capture_3d(plan, shipped, spatial_backend, ax=ax3d, capture_time=CAPTURE, tumbling=motion) is ax3d.figure
 
 
 def test_capture_errors_are_zero_where_the_hands_are_on_the_grapple_frames(plan, shipped, motion):
@@ -261,8 +250,8 @@ def test_spatial_momentum_plots_all_six_components(sim):
     assert [ax.get_ylabel() for ax in fig.axes] == [r"$\Delta P$ (N s)", r"$\Delta L$ (N m s)"]
 
 
-def test_the_reused_planar_plots_show_the_spatial_torques_and_S(sim, plan, backend):
-    drawers = sf.spatial_drawers(plan, sim, load_spatial_scenario("spatial"), backend, capture_time=CAPTURE)
+def test_the_reused_planar_plots_show_the_spatial_torques_and_S(sim, plan, spatial_backend):
+    drawers = sf.spatial_drawers(plan, sim, load_spatial_scenario("spatial"), spatial_backend, capture_time=CAPTURE)
     assert list(drawers) == EXPECTED
     for a in range(2):
         fig = drawers[f"torques_arm{a + 1}"]()
@@ -276,32 +265,32 @@ def test_the_reused_planar_plots_show_the_spatial_torques_and_S(sim, plan, backe
 
 # ---------------------------------------------------------------- files
 
-def test_spatial_figures_writes_every_png(tmp_path, plan, sim, shipped, backend):
+def test_spatial_figures_writes_every_png(tmp_path, plan, sim, shipped, spatial_backend):
     out = tmp_path / "figs"
-    written = sf.spatial_figures(plan, sim, shipped, backend, out, capture_time=CAPTURE)
+    written = sf.spatial_figures(plan, sim, shipped, spatial_backend, out, capture_time=CAPTURE)
     assert list(written) == EXPECTED
     assert sorted(p.name for p in out.iterdir()) == sorted(f"{name}.png" for name in EXPECTED)  # nothing else
     for name, path in written.items():
         assert path == out / f"{name}.png"
         data = path.read_bytes()
         assert data[:8] == PNG_SIGNATURE and len(data) > 5000, path
-    assert list(sf.spatial_figures(plan, sim, shipped, backend, out, capture_time=CAPTURE, names=["momentum"])) == ["momentum"]
+    assert list(sf.spatial_figures(plan, sim, shipped, spatial_backend, out, capture_time=CAPTURE, names=["momentum"])) == ["momentum"]
     with pytest.raises(ValueError, match="unknown figure names"):
-        sf.spatial_figures(plan, sim, shipped, backend, out, capture_time=CAPTURE, names=["fig02"])
+        sf.spatial_figures(plan, sim, shipped, spatial_backend, out, capture_time=CAPTURE, names=["fig02"])
 
 
-def test_a_failing_plot_writes_nothing(tmp_path, plan, sim, shipped, backend, monkeypatch):
+def test_a_failing_plot_writes_nothing(tmp_path, plan, sim, shipped, spatial_backend, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("plot failed")
 
     monkeypatch.setattr(sf, "plot_capture_errors", broken)  # the last figure
     out = tmp_path / "figs"
     with pytest.raises(RuntimeError, match="plot failed"):
-        sf.spatial_figures(plan, sim, shipped, backend, out, capture_time=CAPTURE)
+        sf.spatial_figures(plan, sim, shipped, spatial_backend, out, capture_time=CAPTURE)
     assert not out.exists() or list(out.iterdir()) == []
 
 
-def test_a_failure_while_writing_leaves_whole_files_only(tmp_path, plan, sim, shipped, backend, monkeypatch):
+def test_a_failure_while_writing_leaves_whole_files_only(tmp_path, plan, sim, shipped, spatial_backend, monkeypatch):
     original = sf.plot_spatial_momentum
 
     def unrenderable(*args, **kwargs):
@@ -315,7 +304,7 @@ def test_a_failure_while_writing_leaves_whole_files_only(tmp_path, plan, sim, sh
     old = b"an earlier run's momentum figure"
     (out / "momentum.png").write_bytes(old)
     with pytest.raises(ValueError):
-        sf.spatial_figures(plan, sim, shipped, backend, out, capture_time=CAPTURE)
+        sf.spatial_figures(plan, sim, shipped, spatial_backend, out, capture_time=CAPTURE)
     # the figures before it are complete, the earlier file untouched, no temporary left
     assert sorted(p.name for p in out.iterdir()) == ["base_rate.png", "capture_3d.png", "momentum.png"]
     assert (out / "momentum.png").read_bytes() == old

@@ -2,7 +2,7 @@
 spatial robot: two 7-DOF arms on a 3-D base, through the planar code path.
 
 In 3-D the reactionless condition Htilde_bm phi_dot = 0 has three rows, so three joints are
-dependent; the other eleven follow quintics (eq 12). The in-process CasADi backend is used:
+dependent; the other eleven follow quintics (eq 12). The in-process CasADi spatial_backend is used:
 compiling the (7, 7) functions takes minutes.
 """
 
@@ -13,11 +13,9 @@ import pytest
 
 from rlplan import spatial
 from rlplan.capture import dependent_joints
-from rlplan.backend import load_backend
 from rlplan.coordinates import coordinate_names
 from rlplan.errors import PlanError, ScenarioError
 from rlplan.planner import PlannerOptions, SegmentSpec, plan_segments
-from rlplan.scenario import load_spatial_scenario
 from rlplan.simulator import SimulationOptions, simulate_free, simulate_plan
 
 NB = spatial.BASE_CONFIGURATION_DOF  # the joints follow [r_b, quat_b] in q
@@ -25,34 +23,24 @@ NB = spatial.BASE_CONFIGURATION_DOF  # the joints follow [r_b, quat_b] in q
 AMPLITUDE = 0.3
 
 
-@pytest.fixture(scope="module")
-def shipped():
-    return load_spatial_scenario("spatial")
-
-
-@pytest.fixture(scope="module")
-def backend(shipped):
-    return load_backend(shipped.robot.structure, prefer="casadi")
-
-
-def joint_segment(backend, shipped, duration: float) -> SegmentSpec:
+def joint_segment(spatial_backend, shipped, duration: float) -> SegmentSpec:
     """Every independent joint to a seeded offset within AMPLITUDE of its start, at rest at both ends."""
     names = coordinate_names("joint", shipped.robot.structure)
-    dependent = dependent_joints(backend, shipped)
+    dependent = dependent_joints(spatial_backend, shipped)
     independent = tuple(name for i, name in enumerate(names) if i not in dependent)
     offsets = np.random.default_rng(9).uniform(-AMPLITUDE, AMPLITUDE, len(independent))
     end = {name: float(shipped.q0[NB + names.index(name)] + d) for name, d in zip(independent, offsets)}
     return SegmentSpec("joint", duration, independent, end)
 
 
-def plan_of(backend, shipped, duration: float):
-    return plan_segments(backend, shipped.robot.parameters(), shipped.q0, (joint_segment(backend, shipped, duration),),
+def plan_of(spatial_backend, shipped, duration: float):
+    return plan_segments(spatial_backend, shipped.robot.parameters(), shipped.q0, (joint_segment(spatial_backend, shipped, duration),),
                          PlannerOptions(dt=0.01), scenario_hash=shipped.hash)
 
 
 @pytest.fixture(scope="module")
-def plan(backend, shipped):
-    return plan_of(backend, shipped, 5.0)
+def plan(spatial_backend, shipped):
+    return plan_of(spatial_backend, shipped, 5.0)
 
 
 def base_velocity(plan) -> np.ndarray:
@@ -60,14 +48,14 @@ def base_velocity(plan) -> np.ndarray:
     return np.array([np.asarray(spatial.velocity_of_rate(q, qdot)).ravel()[:6] for q, qdot in zip(plan.q, plan.qdot)])
 
 
-def test_the_dependent_joints_are_a_well_conditioned_block(backend, shipped):
+def test_the_dependent_joints_are_a_well_conditioned_block(spatial_backend, shipped):
     # shoulder pitch of both arms and one elbow roll; never both first joints, which turn
     # about one world axis at the start (a singular block)
-    dependent = dependent_joints(backend, shipped)
+    dependent = dependent_joints(spatial_backend, shipped)
     assert 1 in dependent and 8 in dependent and not {0, 7} <= set(dependent)
 
 
-def test_joint_plan_is_reactionless_at_every_output_point(plan, backend, shipped):
+def test_joint_plan_is_reactionless_at_every_output_point(plan, spatial_backend, shipped):
     assert plan.ok, plan.stop.describe()
     assert plan.q.shape == (501, NB + 14) and plan.qdot.shape == plan.q.shape
     assert plan.residual.shape == (501,) and plan.residual.max() <= 1e-10
@@ -77,18 +65,18 @@ def test_joint_plan_is_reactionless_at_every_output_point(plan, backend, shipped
     p = shipped.robot.parameters()
     for q, qdot in zip(plan.q[::50], plan.qdot[::50]):
         v = np.asarray(spatial.velocity_of_rate(q, qdot)).ravel()
-        assert np.abs(np.asarray(backend["momentum"](q=q, v=v, p=p)["h"])).max() <= 1e-10
+        assert np.abs(np.asarray(spatial_backend["momentum"](q=q, v=v, p=p)["h"])).max() <= 1e-10
     # the reaction is cancelled, not absent: the base translates (the arms' 92 kg against the
     # servicer's 1592: about 6 % of the links' speeds, which here reach a few mm/s) and the
     # dependent joints move
     assert np.abs(v_b[:, 0:3]).max() > 3e-5
-    dependent = [NB + i for i in dependent_joints(backend, shipped)]
+    dependent = [NB + i for i in dependent_joints(spatial_backend, shipped)]
     assert np.ptp(plan.q[:, dependent], axis=0).min() > 1e-3
     assert plan.S.min() > 0.5 * plan.S[0]
 
 
-def test_joint_plan_meets_its_boundary_conditions_and_keeps_the_quaternion_unit(plan, backend, shipped):
-    spec = joint_segment(backend, shipped, 5.0)
+def test_joint_plan_meets_its_boundary_conditions_and_keeps_the_quaternion_unit(plan, spatial_backend, shipped):
+    spec = joint_segment(spatial_backend, shipped, 5.0)
     names = coordinate_names("joint", shipped.robot.structure)
     np.testing.assert_allclose(plan.q[0], shipped.q0, rtol=0, atol=1e-15)
     for name, target in spec.end.items():
@@ -98,8 +86,8 @@ def test_joint_plan_meets_its_boundary_conditions_and_keeps_the_quaternion_unit(
     assert np.abs(np.linalg.norm(plan.q[:, 3:7], axis=1) - 1).max() <= 1e-12
 
 
-def test_computed_torque_tracks_the_plan_with_the_base_still_and_momentum_conserved(plan, backend, shipped):
-    sim = simulate_plan(backend, shipped.robot.parameters(), plan, SimulationOptions(law="computed_torque"))
+def test_computed_torque_tracks_the_plan_with_the_base_still_and_momentum_conserved(plan, spatial_backend, shipped):
+    sim = simulate_plan(spatial_backend, shipped.robot.parameters(), plan, SimulationOptions(law="computed_torque"))
     m = sim.metrics
     assert sim.q.shape == plan.q.shape and sim.v.shape == (501, 6 + 14) and sim.h.shape == (501, 6)
     assert m.max_omega_base <= 1e-10 and m.attitude_drift <= 1e-10
@@ -109,7 +97,7 @@ def test_computed_torque_tracks_the_plan_with_the_base_still_and_momentum_conser
 
 
 @pytest.mark.slow
-def test_pd_tracking_of_a_plan_at_the_shipped_capture_time_keeps_omega_base_below_1e_5(backend, shipped):
+def test_pd_tracking_of_a_plan_at_the_shipped_capture_time_keeps_omega_base_below_1e_5(spatial_backend, shipped):
     """Eq 13 with the scenario's gains (the spatial scenario has none: the paper's kp = 49 N m/rad,
     kd = 16 N m s/rad) on a plan as long as the shipped capture (60 s).
 
@@ -119,9 +107,9 @@ def test_pd_tracking_of_a_plan_at_the_shipped_capture_time_keeps_omega_base_belo
     stiff for the 2 kg wrist (kd / I of 4.4e3 1/s): the simulator refines past the
     explicit method's stability limit (16 steps per 10 ms) by itself. About 90 s in process.
     """
-    plan = plan_of(backend, shipped, shipped.capture_time)
+    plan = plan_of(spatial_backend, shipped, shipped.capture_time)
     assert plan.ok
-    sim = simulate_plan(backend, shipped.robot.parameters(), plan, SimulationOptions(law="pd", kp=49.0, kd=16.0))
+    sim = simulate_plan(spatial_backend, shipped.robot.parameters(), plan, SimulationOptions(law="pd", kp=49.0, kd=16.0))
     m = sim.metrics
     print(f"PD, {shipped.capture_time:g} s plan: max |omega_b| = {m.max_omega_base:.3g} rad/s, "
           f"tracking error {m.tracking_error:.3g} rad, substeps {sim.substeps}")
@@ -131,11 +119,11 @@ def test_pd_tracking_of_a_plan_at_the_shipped_capture_time_keeps_omega_base_belo
     assert 1e-7 < m.tracking_error < 1e-3
 
 
-def test_torque_free_spatial_motion_conserves_momentum_and_energy_while_the_base_tumbles(backend, shipped):
+def test_torque_free_spatial_motion_conserves_momentum_and_energy_while_the_base_tumbles(spatial_backend, shipped):
     """The simulator's 3-D bookkeeping (v of 6 + n, momenta of 6, the attitude angle) on a
     free motion whose base really turns."""
     v0 = np.concatenate([[0.0, 0.0, 0.0], [0.01, -0.02, 0.015], np.random.default_rng(3).uniform(-0.05, 0.05, 14)])
-    sim = simulate_free(backend, shipped.robot.parameters(), shipped.q0, v0, duration=2.0, dt=0.02)
+    sim = simulate_free(spatial_backend, shipped.robot.parameters(), shipped.q0, v0, duration=2.0, dt=0.02)
     m = sim.metrics
     assert sim.h.shape == (101, 6) and m.max_step_error <= 1e-10
     assert max(m.momentum_change) <= 1e-10 * np.abs(sim.h[0]).max() and m.energy_change <= 1e-10 * sim.T[0]
@@ -146,13 +134,13 @@ def test_torque_free_spatial_motion_conserves_momentum_and_energy_while_the_base
     assert m.attitude_drift > 0.02 and abs(m.attitude_drift - angle) <= 1e-7
 
 
-def test_the_spatial_task_level_is_refused_with_the_joint_level_named(backend, shipped):
+def test_the_spatial_task_level_is_refused_with_the_joint_level_named(spatial_backend, shipped):
     spec = SegmentSpec("task", 1.0, ("ee1.x",), {"ee1.x": 1.0})
     with pytest.raises(ScenarioError) as info:
-        plan_segments(backend, shipped.robot.parameters(), shipped.q0, (spec,))
+        plan_segments(spatial_backend, shipped.robot.parameters(), shipped.q0, (spec,))
     assert info.value.field == "segments[0].level" and 'level = "joint"' in info.value.reason
 
 
-def test_a_planar_sized_start_is_refused_for_the_spatial_robot(backend, shipped):
+def test_a_planar_sized_start_is_refused_for_the_spatial_robot(spatial_backend, shipped):
     with pytest.raises(PlanError, match="21 finite numbers"):
-        plan_segments(backend, shipped.robot.parameters(), np.zeros(3 + 14), (joint_segment(backend, shipped, 1.0),))
+        plan_segments(spatial_backend, shipped.robot.parameters(), np.zeros(3 + 14), (joint_segment(spatial_backend, shipped, 1.0),))

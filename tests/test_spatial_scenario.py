@@ -13,11 +13,6 @@ from rlplan.spatial_robot import SpatialStructure
 from rlplan.tumbling import tumble
 
 
-@pytest.fixture(scope="module")
-def shipped():
-    return load_spatial_scenario("spatial")
-
-
 def test_shipped_scenario_is_two_seven_dof_arms_and_a_tumbling_object(shipped):
     assert shipped.robot.structure == SpatialStructure((7, 7))
     assert load_robot("spatial") == shipped.robot
