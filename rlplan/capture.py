@@ -28,6 +28,7 @@ import numpy as np
 from . import spatial as kin
 from .backend import Backend, load_backend
 from .errors import ScenarioError
+from .model import base_rates
 from .plan import Plan, norms
 from .scenario import SpatialScenario
 from .tumbling import Tumbling, rotation, tumble
@@ -256,3 +257,459 @@ def spatial_velocities(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
     nc = kin.BASE_CONFIGURATION_DOF
     base = _base_velocity().map(len(q))(q[:, :nc].T, qdot[:, :nc].T)
     return np.hstack([np.asarray(base, dtype=float).T, qdot[:, nc:]])
+
+
+# ---------------------------------------------------------------------------------------------
+# the capture planner
+
+
+@dataclass(frozen=True)
+class CaptureOptions:
+    """intervals : collocation intervals N; degree : Gauss-Legendre points per interval (order
+    2 degree); S_margin : S(H̃_bm) at least S_margin
+    times its start value; clearance : m between the links' surfaces and the object's and
+    base's boxes; link_radius : m; tip_exclusion : m of each hand's end that may approach the
+    object; dt : s, the verified plan's output step; max_time : IPOPT's wall-time limit (s);
+    tolerance : IPOPT's; verbose : IPOPT's iteration log."""
+
+    intervals: int = 8
+    degree: int = 3
+    S_margin: float = 0.1
+    clearance: float = 0.05
+    link_radius: float = 0.06
+    tip_exclusion: float = TIP_EXCLUSION
+    dt: float = 0.01
+    max_time: float = 600.0
+    tolerance: float = 1e-8
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.intervals, int) and not isinstance(self.intervals, bool) and 2 <= self.intervals <= 200):
+            raise ScenarioError("capture.intervals", f"must be an integer from 2 to 200, got {self.intervals!r}")
+        if not (isinstance(self.degree, int) and not isinstance(self.degree, bool) and 1 <= self.degree <= 9):
+            raise ScenarioError("capture.degree", f"must be an integer from 1 to 9, got {self.degree!r}")
+        for name in ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"):
+            value = getattr(self, name)
+            if not (_is_number(value) and value >= 0):
+                raise ScenarioError(f"capture.{name}", f"must be a non-negative number, got {value!r}")
+        if not (_is_number(self.dt) and self.dt > 0):
+            raise ScenarioError("capture.dt", f"must be a positive number of seconds, got {self.dt!r}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+
+
+@dataclass(frozen=True)
+class CaptureResult:
+    """What the optimiser found and how it was verified.
+
+    plan : the verified plan (None when IPOPT failed); energy : ∫ τᵀτ dt of the verified plan
+    (N^2 m^2 s); capture_error : {row: largest over the arms} at T of the verified plan (m, rad,
+    m/s, rad/s); min_clearance : m (``plan_clearance``); min_S : S(H̃_bm) along it relative to
+    the start; IPOPT's status, iterations and times; binding : the violated constraint groups
+    when it failed; redundancy : the counts the capture works with.
+    """
+
+    success: bool
+    status: str
+    plan: Plan | None
+    energy: float
+    capture_error: dict
+    min_clearance: float
+    min_S: float
+    iterations: int
+    solve_seconds: float
+    setup_seconds: float
+    constraint_violation: float
+    binding: tuple
+    intervals: int
+    redundancy: Redundancy
+    #: the NLP's nodes: times (N+1,), and (N+1, n) joint angles, null-space inputs w and their rates
+    nodes: tuple = ()
+
+    def describe(self) -> str:
+        if self.success or self.plan is not None:
+            errors = ", ".join(f"{name} {value:.1e}" for name, value in self.capture_error.items())
+            return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in {self.solve_seconds:.1f} s "
+                    f"({self.intervals} intervals), min S {self.min_S:.3g}, clearance {self.min_clearance:.3f} m; "
+                    f"capture errors {errors}")
+        worst = "; ".join(f"{name} by {worst:.3g} at {where}" for name, worst, where in self.binding[:4]) or "none identified"
+        return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
+
+
+#: the p of the hands' box rows (``_box_norm``)
+HAND_NORM = 40
+
+
+def _box_norm(rel, half, p: int = 12):
+    """|rel / half|_p per column (box frame): >= 1 outside the p-norm ball, which sits inside the
+    box and falls short of its corners by 1 - 3^(-1/p) of the half size (9 % for p = 12); the
+    inflation by link_radius + clearance covers that on the shipped object and base."""
+    return ca.sum1((rel / half) ** p) ** (1.0 / p)
+
+
+def _symbolic_link_points(chain: ca.SX, robot, tip_exclusion: float):
+    """``link_points`` for the NLP as 3 x m SX: points at most ``0.1`` apart along
+    each link (a segment between two points outside the inflated boxes cannot reach the box
+    itself), 5 in each hand's last stretch."""
+    columns, hand, first, column = [], [], [], 0
+    tips = (0.0, 0.25, 0.5, 0.75, 1.0)
+    for arm in robot.arms:
+        lengths = [float(np.linalg.norm(link.offset)) for link in arm.links[1:]] + [float(np.linalg.norm(arm.tip))]
+        count = len(arm.links)
+        for i, length in enumerate(lengths):
+            a, b = chain[:, column + i], chain[:, column + i + 1]
+            if i == count - 1:
+                length = max(length - tip_exclusion, 0.0)
+            fractions = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / 0.1)) + 1))
+            if i == count - 1:
+                along = tip_exclusion / ca.norm_2(b - a)
+                columns += [a + f * (1 - along) * (b - a) for f in fractions]
+                hand += [b - f * along * (b - a) for f in tips]
+            else:
+                columns += [a + f * (b - a) for f in fractions]
+            first += [i == 0] * len(fractions)
+        column += count + 1
+    return ca.horzcat(*columns), ca.horzcat(*hand), np.array(first)
+
+
+def null_space_input(times: np.ndarray, w: np.ndarray, w_dot: np.ndarray):
+    """xi_dot(t) of the planner: w on the cubic Hermite of the nodes' (w, w_dot), (len(t), n)."""
+
+    def xi_dot(t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        j = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+        h = (times[j + 1] - times[j])[:, None]
+        s = np.clip((t - times[j])[:, None] / h, 0.0, 1.0)
+        return ((2 * s**3 - 3 * s**2 + 1) * w[j] + (s**3 - 2 * s**2 + s) * h * w_dot[j]
+                + (3 * s**2 - 2 * s**3) * w[j + 1] + (s**3 - s**2) * h * w_dot[j + 1])
+
+    return xi_dot
+
+
+def _collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(tau, C, D, B): the points in (0, 1), C[j, r] the derivative at point r of the Lagrange
+    basis polynomial j (point 0 is the interval start), D[j] its value at the end, B[r] the
+    quadrature weights."""
+    tau = np.concatenate([[0.0], ca.collocation_points(degree, "legendre")])
+    C, D, B = np.zeros((degree + 1, degree + 1)), np.zeros(degree + 1), np.zeros(degree + 1)
+    for j in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = basis(1.0)
+        C[j] = np.polyder(basis)(tau)
+        B[j] = np.polyint(basis)(1.0)
+    return tau, C, D, B
+
+
+def _hermite_w(data, s: float, h: float):
+    """w and its rate at s in [0, 1] of the cubic Hermite of data = [w_a, h w_dot_a, w_b, h w_dot_b] (n x 4)."""
+    c = [2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, 3 * s**2 - 2 * s**3, s**3 - s**2]
+    dc = [6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, 6 * s - 6 * s**2, 3 * s**2 - 2 * s]
+    return sum(c[i] * data[:, i] for i in range(4)), sum(dc[i] * data[:, i] for i in range(4)) / h
+
+
+@dataclass(frozen=True)
+class _Transcription:
+    rate: ca.Function  # (phi, w) -> phi_dot, Htilde_bm
+    node: ca.Function  # (phi, object centre, object rotation) -> margins
+    capture: ca.Function  # (phi, w) -> capture rows, alignment
+    node_names: tuple[str, ...]
+
+
+def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float, target) -> _Transcription:
+    """SX functions with the robot's parameters as numbers (CasADi folds the constants)."""
+    structure = scenario.robot.structure
+    symbolic = load_backend(structure, prefer="casadi")
+    p = ca.DM(scenario.robot.parameters())
+    k = len(structure.links)
+    phi, q = _placement(scenario)
+    # eq 15/17's null-space form with every joint in it: phi_dot = (I - H̃⁺H̃) w is reactionless
+    # for any w, and no partition of the joints turns singular on the way
+    w = ca.SX.sym("w", phi.numel())
+    Ht = symbolic["reaction_rows"](q=q, p=p)["Htilde_bm"]
+    phi_dot = w - Ht.T @ ca.solve(Ht @ Ht.T, Ht @ w)
+    rate = ca.Function("capture_rate", [phi, w], [phi_dot, Ht], ["phi", "w"], ["phi_dot", "Htilde_bm"], {"cse": True})
+
+    # margins at a point of the path: S(H̃_bm)^2 relative to the start, the object's and base's boxes
+    center, R_o = ca.SX.sym("center", 3), ca.SX.sym("R_object", 3, 3)
+    chain = symbolic["chain_points"](q, p)
+    body, hand, first = _symbolic_link_points(chain, scenario.robot, options.tip_exclusion)
+    gram = ca.det(Ht @ Ht.T)
+    gram0 = float(ca.Function("gram", [phi], [gram])(scenario.q0[kin.BASE_CONFIGURATION_DOF :]))
+    margins, names = [gram / gram0], ["S(Htilde_bm) margin"]
+    base_half, object_half = _half_sizes(scenario)
+    inflate = options.link_radius + options.clearance
+    if object_half is not None:
+        # the hand comes to the face itself, near its edges, where a 12-norm is outside the box
+        # 5 mm inside it (seen): its rows take a 40-norm, within 3 % of the box at its edges
+        margins += [(_box_norm(R_o.T @ (body - center), object_half + inflate) - 1).T,
+                    (_box_norm(R_o.T @ (hand - center), object_half, HAND_NORM) - 1).T]
+        names += ["object clearance"] * body.shape[1] + ["object clearance (hand)"] * hand.shape[1]
+    if base_half is not None:
+        keep = [i for i in range(body.shape[1]) if not first[i]]
+        rel = ca.DM(rotation(scenario.q0[3:7])).T @ (ca.horzcat(body[:, keep], hand) - q[0:3])
+        margins.append((_box_norm(rel, base_half + inflate) - 1).T)
+        names += ["base clearance"] * rel.shape[1]
+    node = ca.Function("capture_node", [phi, center, R_o], [ca.vertcat(*margins)], {"cse": True})
+
+    # capture: each end-effector frame on its grapple frame, with its twist
+    H = symbolic["inertia"](q, p)[0]
+    v = ca.vertcat(base_rates(H, phi_dot), phi_dot)
+    pose = symbolic["ee_pose"](q, p)
+    J_b, J_m = symbolic["jacobians"](q, p)[:2]
+    twist = ca.horzcat(J_b, J_m) @ v
+    pose_goal, twist_goal = target
+    rows, alignment = [], []
+    for arm in range(k):
+        P, V = slice(kin.POSE_DIM * arm, kin.POSE_DIM * (arm + 1)), slice(kin.TASK_DIM * arm, kin.TASK_DIM * (arm + 1))
+        R, R_goal = ca.reshape(pose[P][3:], 3, 3), ca.DM(pose_goal[P][3:].reshape(3, 3, order="F"))
+        rows += [pose[P][:3] - pose_goal[P][:3], orientation_error(R, R_goal), h * (twist[V] - twist_goal[V])]
+        alignment.append(ca.trace(R_goal.T @ R))
+    capture_ = ca.Function("capture_capture", [phi, w], [ca.vertcat(*rows), ca.vertcat(*alignment)], {"cse": True})
+    return _Transcription(rate, node, capture_, tuple(names))
+
+
+def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, options: CaptureOptions = CaptureOptions()) -> CaptureResult:
+    """Smoothest reactionless capture of ``scenario``'s tumbling object at its capture time.
+
+    Direct collocation (Gauss-Legendre, 3 points per interval) of phi_dot = (I - H̃⁺H̃) w, with
+    w on the cubic Hermite of its nodes' values and rates; objective ∫ |w_dot|² dt (exact by
+    the same quadrature); at every node and collocation point S(H̃_bm) and the clearances above
+    their margins; at T every hand on its grapple frame with its twist. Then the exact planner
+    (eq 17 with error control, every joint in the null-space term) runs on the same w.
+    """
+    import time as _time
+
+    from .optimal import _interrupts_recorded
+
+    started = _time.perf_counter()
+    r = redundancy(scenario)
+    structure = scenario.robot.structure
+    backend = backend or load_backend(structure, prefer="casadi")
+    n, k = sum(structure.links), len(structure.links)
+    T, N = scenario.capture_time, options.intervals
+    h = T / N
+    times = h * np.arange(N + 1)
+    motion = tumble(scenario.object, T)
+    target = motion.capture_target(T)
+    t = _transcription(scenario, options, h, target)
+    goal = grasp_configuration(scenario)[kin.BASE_CONFIGURATION_DOF :]
+    DEGREE = options.degree
+    tau, C, D, B = _collocation(DEGREE)
+
+    # decisions in rad (w T, w_dot T^2), all of order one: per node [phi; w; w_dot], per interval
+    # the joint angles at its collocation points
+    unit = np.concatenate([np.ones(n), np.full(n, 1.0 / T), np.full(n, 1.0 / T**2)])
+    nodes = ca.MX.sym("nodes", 3 * n, N + 1)
+    inner = ca.MX.sym("inner", n, DEGREE * N)
+    Y = ca.diag(ca.DM(unit)) @ nodes
+    phis, ws, points = [], [], []  # every collocation point and node after the start
+    cost, slopes, continuity = 0, [], []
+    for j in range(N):
+        data = ca.horzcat(Y[n : 2 * n, j], h * Y[2 * n :, j], Y[n : 2 * n, j + 1], h * Y[2 * n :, j + 1])
+        x = [Y[:n, j]] + [inner[:, DEGREE * j + i] for i in range(DEGREE)]
+        for r_ in range(1, DEGREE + 1):
+            w_r, w_dot_r = _hermite_w(data, float(tau[r_]), h)
+            phis.append(x[r_]), ws.append(w_r), points.append(h * (j + tau[r_]))
+            slopes.append(sum(C[i, r_] * x[i] for i in range(DEGREE + 1)))  # h phi_dot there, by the polynomial
+            cost += h * B[r_] * ca.sumsqr(w_dot_r)  # exact: |w_dot|^2 has degree 4
+        continuity.append(sum(D[i] * x[i] for i in range(DEGREE + 1)) - Y[:n, j + 1])
+        phis.append(Y[:n, j + 1]), ws.append(Y[n : 2 * n, j + 1]), points.append(h * (j + 1))
+    rates = t.rate.map(len(phis))(ca.horzcat(*phis), ca.horzcat(*ws))[0]
+    inside = [(DEGREE + 1) * j + r_ for j in range(N) for r_ in range(DEGREE)]  # the collocation points among phis
+    collocation = [slope - h * rates[:, i] for slope, i in zip(slopes, inside)]
+    # w and w_dot with no part along H̃_bm's rows at the nodes: that part moves nothing
+    unique = []
+    node_Ht = t.rate.map(N)(Y[:n, 1:], Y[n : 2 * n, 1:])[1]  # 3 x (n N)
+    for j in range(N):
+        Ht = node_Ht[:, n * j : n * (j + 1)]
+        unique.append(ca.vertcat(Ht @ Y[n : 2 * n, j + 1], Ht @ Y[2 * n :, j + 1]))
+    centers = np.stack([motion.center(s) for s in points], axis=1)
+    rotations = np.hstack([motion.rotation(s) for s in points])
+    margins = t.node.map(len(phis))(ca.horzcat(*phis), centers, rotations)
+    rows, alignment = t.capture(Y[:n, N], Y[n : 2 * n, N])
+    parts = {"collocation": ca.vertcat(*collocation), "continuity": ca.vertcat(*continuity), "null space": ca.vertcat(*unique),
+             "margins": ca.vec(margins), "capture": rows, "alignment": alignment}
+    g = ca.vertcat(*parts.values())
+    offsets = np.cumsum([0] + [part.numel() for part in parts.values()])
+    span = {name: (int(offsets[i]), int(offsets[i + 1])) for i, name in enumerate(parts)}
+
+    # the guess: every joint on one quintic (eq 12's shape) to the grasp configuration
+    phi0 = scenario.q0[kin.BASE_CONFIGURATION_DOF :]
+
+    def quintic(s):
+        s = np.asarray(s) / T
+        return np.stack([10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / T, (60 * s - 180 * s**2 + 120 * s**3) / T**2])
+
+    shape = quintic(times)
+    guess = np.concatenate([phi0[:, None] + shape[0] * (goal - phi0)[:, None], shape[1] * (goal - phi0)[:, None],
+                            shape[2] * (goal - phi0)[:, None]])
+    inner_points = np.array([h * (j + tau[i]) for j in range(N) for i in range(1, DEGREE + 1)])
+    inner_guess = phi0[:, None] + quintic(inner_points)[0] * (goal - phi0)[:, None]
+    lb, ub = np.full_like(guess, -np.inf), np.full_like(guess, np.inf)
+    lb[:, 0] = ub[:, 0] = guess[:, 0] = np.concatenate([phi0, np.zeros(2 * n)])  # from rest
+    x = ca.vertcat(ca.vec(nodes), ca.vec(inner))
+    x0 = np.concatenate([(guess.T / unit).ravel(), inner_guess.T.ravel()])
+    lbx = np.concatenate([(lb.T / unit).ravel(), np.full(inner_guess.size, -np.inf)])
+    ubx = np.concatenate([(ub.T / unit).ravel(), np.full(inner_guess.size, np.inf)])
+    lbg, ubg = np.zeros(g.numel()), np.zeros(g.numel())
+    a, b = span["margins"]
+    per_point = np.zeros(len(t.node_names))
+    per_point[0] = options.S_margin**2
+    lbg[a:b], ubg[a:b] = np.tile(per_point, len(phis)), np.inf
+    names = np.array(t.node_names)
+    final = lbg[b - len(per_point) : b]  # a view: at capture each hand's tip is on its grapple point, in the face
+    final[np.flatnonzero(names == "object clearance (hand)")[::5]] = -np.inf
+    a, b = span["alignment"]
+    lbg[a:b], ubg[a:b] = 1.0, np.inf  # within a quarter turn: the orientation rows also vanish at a half turn
+
+    scale = max(float(ca.Function("cost", [x], [cost])(x0)), 1e-3 * float(np.sum((goal - phi0) ** 2)) / T**3)
+    solver = ca.nlpsol("rlplan_capture", "ipopt", {"x": x, "f": cost / scale, "g": g}, {
+        "print_time": False, "expand": True, "ipopt": {
+            "print_level": 5 if options.verbose else 0, "max_wall_time": float(options.max_time), "tol": options.tolerance,
+            "max_iter": 3000, "linear_solver": "mumps", "sb": "yes"}})
+    setup_seconds = _time.perf_counter() - started
+    solve_started = _time.perf_counter()
+    with _interrupts_recorded() as interrupted:
+        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    if interrupted:
+        raise KeyboardInterrupt
+    solve_seconds = _time.perf_counter() - solve_started
+    stats = solver.stats()
+    X = np.asarray(solution["x"]).ravel()[: nodes.numel()].reshape(N + 1, 3 * n) * unit
+    g_value = np.asarray(solution["g"]).ravel()
+    excess = np.maximum(lbg - g_value, g_value - ubg)
+    common = dict(iterations=int(stats.get("iter_count", 0)), solve_seconds=solve_seconds, setup_seconds=setup_seconds,
+                  constraint_violation=float(max(excess.max(), 0.0)), intervals=N, redundancy=r,
+                  nodes=(times, X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]))
+    status = str(stats.get("return_status", "unknown"))
+    if not stats.get("success", False):
+        binding = []
+        for name, (a, b) in span.items():
+            if b > a and excess[a:b].max() > 1e-6:
+                worst = int(np.argmax(excess[a:b]))
+                if name == "margins":  # which margin, and where
+                    per = len(t.node_names)
+                    name, where = t.node_names[worst % per], f"t = {points[worst // per]:.2f} s"
+                else:
+                    where = "t = end" if name in ("capture", "alignment") else "along the path"
+                binding.append((name, float(excess[a + worst]), where))
+        return CaptureResult(False, status, None, float("nan"), {}, float("nan"), float("nan"),
+                             binding=tuple(sorted(binding, key=lambda item: -item[1])), **common)
+    plan, w, w_dot, _ = close_capture(scenario, backend, times, X[:, n : 2 * n], X[:, 2 * n :], target, options)
+    common["nodes"] = (times, X[:, :n], w, w_dot)
+    if not plan.ok:
+        return CaptureResult(False, f"{status}, but the verified plan is {plan.status}", plan, float("nan"), {}, float("nan"),
+                             float(plan.S.min() / plan.S[0]), binding=(), **common)
+    errors = capture_errors(plan.x_h[-1], plan.xdot_h[-1], *target, k)
+    clearance = plan_clearance(plan, scenario, backend, motion, options.link_radius, options.tip_exclusion)
+    ok = clearance >= 0.0
+    return CaptureResult(ok, status if ok else f"{status}, but the verified plan collides", plan, spatial_energy(backend, scenario, plan),
+                         errors, clearance, float(plan.S.min() / plan.S[0]), binding=(), **common)
+
+
+def _capture_residual(x_h: np.ndarray, xdot_h: np.ndarray, target, h: float, arms: int) -> np.ndarray:
+    """The NLP's capture rows from a plan's last point: position, orientation, h x twist error per arm."""
+    pose_goal, twist_goal = target
+    rows = []
+    for arm in range(arms):
+        P, V = slice(kin.POSE_DIM * arm, kin.POSE_DIM * (arm + 1)), slice(kin.TASK_DIM * arm, kin.TASK_DIM * (arm + 1))
+        R, R_goal = x_h[P][3:].reshape(3, 3, order="F"), pose_goal[P][3:].reshape(3, 3, order="F")
+        rows += [x_h[P][:3] - pose_goal[P][:3], np.asarray(orientation_error(ca.DM(R), ca.DM(R_goal))).ravel(),
+                 h * (xdot_h[V] - twist_goal[V])]
+    return np.concatenate(rows)
+
+
+def close_capture(scenario: SpatialScenario, backend: Backend, times: np.ndarray, w: np.ndarray, w_dot: np.ndarray, target,
+                  options, last: int = 2, iterations: int = 6, tolerance: float = 1e-10):
+    """The exact planner's plan on the NLP's w, with the last ``last`` nodes' (w, w_dot) corrected
+    by Gauss-Newton (minimum-norm steps, forward differences of re-planned last intervals) until
+    the capture rows are below ``tolerance``: the NLP's collocation error, left alone, would
+    miss the grapple frames by its size. Returns (plan, w, w_dot, largest capture row)."""
+    from .planner import PlannerOptions, SegmentSpec, plan_segments
+
+    p, T = scenario.robot.parameters(), float(times[-1])
+    k, N = len(scenario.robot.structure.links), len(times) - 1
+    h = float(times[1] - times[0])
+    first = N - last
+    n = w.shape[1]
+    unit = np.concatenate([np.full(n, 1.0 / T), np.full(n, 1.0 / T**2)])  # the NLP's decision units
+
+    def run(q_start, t0, w_, w_dot_, dt):
+        spec = SegmentSpec("joint", float(times[-1] - times[t0]), (), xi_dot=null_space_input(times[t0:] - times[t0], w_[t0:], w_dot_[t0:]))
+        return plan_segments(backend, p, q_start, (spec,), PlannerOptions(dt=dt), scenario_hash=scenario.hash)
+
+    plan = run(scenario.q0, 0, w, w_dot, options.dt)
+    if not plan.ok:
+        return plan, w, w_dot, float("inf")
+    q_split = plan.q[int(np.argmin(np.abs(plan.t - times[first])))]
+
+    def residual(theta):
+        w_, w_dot_ = w.copy(), w_dot.copy()
+        values = (theta.reshape(last, 2 * n) * unit)
+        w_[first + 1 :], w_dot_[first + 1 :] = values[:, :n], values[:, n:]
+        tail = run(q_split, first, w_, w_dot_, h / 4)
+        return _capture_residual(tail.x_h[-1], tail.xdot_h[-1], target, h, k) if tail.ok else None, w_, w_dot_
+
+    theta = (np.hstack([w[first + 1 :], w_dot[first + 1 :]]) / unit).ravel()
+    r, w_, w_dot_ = residual(theta)
+    for _ in range(iterations):
+        if r is None or np.abs(r).max() <= tolerance:
+            break
+        delta = 1e-6
+        J = np.empty((len(r), len(theta)))
+        for i in range(len(theta)):
+            step = theta.copy()
+            step[i] += delta
+            moved = residual(step)[0]
+            if moved is None:
+                return plan, w, w_dot, float(np.abs(r).max())
+            J[:, i] = (moved - r) / delta
+        candidate = theta - np.linalg.lstsq(J, r, rcond=None)[0]
+        r_new, w_new, w_dot_new = residual(candidate)
+        if r_new is None or np.abs(r_new).max() >= np.abs(r).max():
+            break
+        theta, r, w_, w_dot_ = candidate, r_new, w_new, w_dot_new
+    final = run(scenario.q0, 0, w_, w_dot_, options.dt)
+    if not final.ok:
+        return plan, w, w_dot, float("inf")
+    return final, w_, w_dot_, float(np.abs(_capture_residual(final.x_h[-1], final.xdot_h[-1], target, h, k)).max())
+
+
+def capture_cli(args, make_backend, failure, exit_infeasible: int) -> int:
+    """``rlplan capture``: plan the capture, verify it in simulation (eq 13, PD), write the plan,
+    the simulation and the figures to ``--out``; exit non-zero with the binding constraints on failure."""
+    from pathlib import Path
+
+    from .results import save_arrays, save_plan
+    from .scenario import load_spatial_scenario
+    from .simulator import SimulationOptions, simulate_plan
+    from .spatial_figures import spatial_figures
+
+    scenario = load_spatial_scenario(args.scenario, overrides=tuple(args.set or ()))
+    backend = make_backend(scenario.robot.structure, args)
+    options = CaptureOptions(max_time=args.max_time, **({"intervals": args.intervals} if args.intervals else {}))
+    result = capture_plan(scenario, backend, options)
+    if not result.success:
+        raise failure(exit_infeasible, f"{scenario.name}: capture failed: {result.describe()}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    metadata = {"scenario": scenario.name, "scenario_hash": scenario.hash, "backend": backend.kind}
+    save_plan(result.plan, out / f"{scenario.name}-capture.npz", {**metadata, "capture": {
+        "energy": result.energy, "capture_error": result.capture_error, "min_clearance": result.min_clearance,
+        "iterations": result.iterations, "solve_seconds": result.solve_seconds, "intervals": result.intervals}})
+    sim = simulate_plan(backend, scenario.robot.parameters(), result.plan, SimulationOptions(law=args.law))
+    arrays = {name: getattr(sim, name) for name in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
+    save_arrays(out / f"{scenario.name}-capture-sim.npz", "simulation", arrays, {**metadata, "law": sim.law, "metrics": sim.metrics.as_dict()})
+    figures = {} if args.no_figures else spatial_figures(result.plan, sim, scenario, backend, out)
+    if not args.quiet:
+        m = sim.metrics
+        print(f"{scenario.name}: {result.describe()}")
+        print(f"simulated ({sim.law}): max |omega_base| {m.max_omega_base:.3e} rad/s, momentum change "
+              f"{max(m.momentum_change):.3e}, peak torque {max(m.peak_torque):.3g} N m")
+        print(f"wrote {out}: plan, simulation{', ' + str(len(figures)) + ' figures' if figures else ''}")
+    return 0

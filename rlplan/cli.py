@@ -340,6 +340,12 @@ def cmd_optimize(args) -> int:
     return optimize_cli(args, _scenario(args), _backend, _metadata, _Failure, EXIT_INFEASIBLE)
 
 
+def cmd_capture(args) -> int:
+    from .capture import capture_cli
+
+    return capture_cli(args, _backend, _Failure, EXIT_INFEASIBLE)
+
+
 def cmd_sweep(args) -> int:
     """Run a capture-envelope sweep (resuming a previous run in --out); print a line per strategy."""
     from .sweep import dask_executor, envelope_figure, figure_axes, load_sweep, run_sweep, strategy_summary
@@ -408,6 +414,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-start", choices=("none", "A", "B", "C"), default="C", help="initial guess from a paper strategy")
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
     p.set_defaults(run=cmd_optimize)
+    p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
+    p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a field, e.g. capture_time=70")
+    p.add_argument("--out", default="results/capture", help="output folder (default: results/capture)")
+    p.add_argument("--intervals", type=int, help="collocation intervals (default 8)")
+    p.add_argument("--max-time", type=float, default=600.0, help="IPOPT's wall-time limit, s (default 600)")
+    p.add_argument("--law", choices=("pd", "computed_torque"), default="computed_torque",
+                   help="tracking law of the simulation (default: computed_torque, inverse dynamics with eq 13 on the error; pd: eq 13 alone, stiff for light wrists)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(run=cmd_capture)
     p = sub.add_parser("sweep", parents=[common], help="plan a grid of scenario variants with several strategies (resumable)")
     p.add_argument("sweep", help="a sweep file, or a shipped sweep's name: sweep-iii-c")
     p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS, or 'local' for a local cluster")

@@ -1,0 +1,112 @@
+"""The capture planner on the shipped spatial scenario: two 7-DOF arms capture a box tumbling
+about a non-principal axis, reactionlessly, verified by the exact planner and in simulation.
+
+One solve (about two minutes in process: building the NLP about one, IPOPT half a minute, the
+closing Gauss-Newton and the verification the rest) and one simulation serve every test. The
+simulation tracks by computed torque (inverse dynamics plus eq 13's PD on the error, the
+paper's future work 3): eq 13 alone is stiff for the 2 kg wrists (kd / I of 4.4e3 1/s) and
+takes more than ten minutes in process.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rlplan import capture
+from rlplan.simulator import SimulationOptions, simulate_plan
+from rlplan.tumbling import tumble
+
+
+@pytest.fixture(scope="module")
+def result(shipped, spatial_backend):
+    return capture.capture_plan(shipped, spatial_backend)
+
+
+@pytest.fixture(scope="module")
+def tracked(result, shipped, spatial_backend):
+    """Computed torque with eq 13's gains on the error, kp = 49, kd = 16."""
+    return simulate_plan(spatial_backend, shipped.robot.parameters(), result.plan, SimulationOptions(law="computed_torque"))
+
+
+def test_the_capture_is_planned_and_verified(result):
+    assert result.success, result.describe()
+    assert result.plan.ok and result.min_clearance >= 0.0
+    assert result.redundancy.twist_codimension == 1 and result.min_S >= 0.1
+
+
+def test_every_hand_is_on_its_grapple_frame_with_its_twist_at_the_capture_time(result, shipped):
+    plan = result.plan
+    assert plan.t[-1] == pytest.approx(shipped.capture_time, abs=1e-12)
+    pose, twist = tumble(shipped.object, shipped.capture_time).capture_target(shipped.capture_time)
+    errors = capture.capture_errors(plan.x_h[-1], plan.xdot_h[-1], pose, twist, 2)
+    assert errors["position"] <= 1e-9 and errors["orientation"] <= 1e-9
+    assert errors["velocity"] <= 1e-9 and errors["angular velocity"] <= 1e-9
+    # and the object does move: the grapple points travel and turn at capture
+    assert np.linalg.norm(twist[0:3]) > 1e-3 and np.linalg.norm(twist[3:6]) > 0.03
+
+
+def test_the_plan_is_reactionless_at_every_output_point_and_starts_at_rest(result, shipped, spatial_backend):
+    plan = result.plan
+    assert plan.residual.max() <= 1e-10
+    v = capture.spatial_velocities(plan.q, plan.qdot)
+    assert np.abs(v[:, 3:6]).max() <= 1e-10  # the base does not turn
+    assert np.abs(plan.qdot[0]).max() <= 1e-12
+    np.testing.assert_array_equal(plan.q[0], shipped.q0)
+    p = shipped.robot.parameters()
+    for q, vv in zip(plan.q[::500], v[::500]):
+        assert np.abs(np.asarray(spatial_backend["momentum"](q=q, v=vv, p=p)["h"])).max() <= 1e-10
+
+
+def test_the_simulated_capture_keeps_the_base_still_and_reaches_the_grapple_frames(tracked, result, shipped):
+    m = tracked.metrics
+    print(f"capture under computed torque: max |omega_b| {m.max_omega_base:.3g} rad/s, tracking {m.tracking_error:.3g} rad, "
+          f"energy {result.energy:.4g}")
+    assert m.max_omega_base <= 1e-10  # the issue asks for 1e-5
+    assert max(m.momentum_change) <= 1e-10 and m.max_step_error <= 1e-10
+    assert m.tracking_error <= 1e-10
+    # the simulated hands, not only the plan's, meet the grapple frames and their twists
+    pose, twist = tumble(shipped.object, shipped.capture_time).capture_target(shipped.capture_time)
+    errors = capture.capture_errors(tracked.x_h[-1], tracked.xdot_h[-1], pose, twist, 2)
+    assert max(errors.values()) <= 1e-9
+    assert max(m.peak_torque) > 1e-2  # the arms do work
+
+
+def test_at_capture_each_tip_is_on_the_objects_face(result, shipped, spatial_backend):
+    motion = tumble(shipped.object, shipped.capture_time)
+    chain = np.asarray(spatial_backend["chain_points"](result.plan.q[-1], shipped.robot.parameters()))
+    tips = chain[:, [7, 15]].T
+    R, c = motion.rotation(shipped.capture_time), motion.center(shipped.capture_time)
+    # at capture each tip is on the face (the grapple points lie on it)
+    np.testing.assert_allclose(capture.box_signed_distance(tips, c, R, np.array(shipped.object.size) / 2), 0.0, atol=1e-9)
+    assert result.min_clearance >= 0.0
+
+
+def test_an_unknown_option_value_is_refused_by_name():
+    from rlplan.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="capture.intervals"):
+        capture.CaptureOptions(intervals=1)
+    with pytest.raises(ScenarioError, match="capture.degree"):
+        capture.CaptureOptions(degree=0)
+    with pytest.raises(ScenarioError, match="capture.clearance"):
+        capture.CaptureOptions(clearance=-0.1)
+
+
+def test_the_capture_command_writes_plan_simulation_and_figures(result, tmp_path, monkeypatch, capsys):
+    """``rlplan capture`` end to end, the NLP replaced by the fixture's solution (solved above)."""
+    from rlplan import cli
+    from rlplan.results import load_plan
+
+    monkeypatch.setattr(capture, "capture_plan", lambda scenario, backend, options: result)
+    code = cli.main(["capture", "spatial", "--backend", "casadi", "--law", "computed_torque", "--out", str(tmp_path)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "max |omega_base|" in out and "capture errors" in out
+    loaded = load_plan(tmp_path / "spatial-capture.npz")
+    np.testing.assert_array_equal(loaded.q, result.plan.q)
+    assert (tmp_path / "spatial-capture-sim.npz").exists()
+    pngs = sorted(path.name for path in tmp_path.glob("*.png"))
+    assert pngs == sorted(f"{name}.png" for name in ("capture_3d", "base_rate", "momentum", "torques_arm1", "torques_arm2",
+                                                     "singularity", "capture_errors"))
+    assert all(path.read_bytes().startswith(b"\x89PNG") for path in tmp_path.glob("*.png"))
