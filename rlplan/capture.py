@@ -29,6 +29,7 @@ from . import spatial as kin
 from .backend import Backend, load_backend
 from .errors import ScenarioError
 from .model import base_rates
+from .optimal import _interrupts_recorded, _is_number
 from .plan import Plan, norms
 from .scenario import SpatialScenario
 from .tumbling import Tumbling, rotation, tumble
@@ -296,10 +297,6 @@ class CaptureOptions:
             raise ScenarioError("capture.dt", f"must be a positive number of seconds, got {self.dt!r}")
 
 
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
-
-
 @dataclass(frozen=True)
 class CaptureResult:
     """What the optimiser found and how it was verified.
@@ -483,8 +480,6 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     (eq 17 with error control, every joint in the null-space term) runs on the same w.
     """
     import time as _time
-
-    from .optimal import _interrupts_recorded
 
     started = _time.perf_counter()
     r = redundancy(scenario)
