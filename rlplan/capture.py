@@ -31,11 +31,16 @@ from .errors import ScenarioError
 from .model import base_rates
 from .optimal import _interrupts_recorded, _is_number
 from .plan import Plan, norms
+from .profiles import Quintic
 from .scenario import SpatialScenario
 from .tumbling import Tumbling, rotation, tumble
 
 #: the hand's last stretch (m) that may approach the object: it grasps it
 TIP_EXCLUSION = 0.15
+#: m, the largest distance between the NLP's clearance points along a link
+SAMPLE_SPACING = 0.1
+#: the NLP's points in each hand's grasping stretch (fractions of it from the tip)
+HAND_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: capture error rows per arm: position, orientation, linear and angular velocity
 CAPTURE_ROWS = ("position", "orientation", "velocity", "angular velocity")
 
@@ -85,24 +90,28 @@ def box_signed_distance(points: np.ndarray, center: np.ndarray, R: np.ndarray, h
     return outside + np.minimum(excess.max(axis=1), 0.0)
 
 
-def link_points(chain: np.ndarray, structure, tip_exclusion: float, fractions, tip_fractions):
-    """(body (m, 3), hand (m', 3), first (m,)): points along every link at ``fractions`` (the last
-    link of an arm stopping ``tip_exclusion`` short of its tip), points of the hands' last
-    stretch, and a flag per body point marking each arm's first link (it starts on the base).
-    ``chain`` is the 3 x (n + arms) output of ``chain_points``."""
-    body, hand, first, column = [], [], [], 0
+def link_points(chain, structure, tip_exclusion: float, fractions, tip_fractions):
+    """(body, hand, first): points along every link, at ``fractions[j]`` of link j (arm after
+    arm; the last link of an arm stopping ``tip_exclusion`` short of its tip), points at
+    ``tip_fractions`` of the hands' last stretch (from the tip back), and a flag per body point
+    marking each arm's first link (it starts on the base). ``chain`` is the 3 x (n + arms)
+    output of ``chain_points``, numbers or SX; the points come as lists of 3-vectors."""
+    norm = ca.norm_2 if isinstance(chain, (ca.SX, ca.MX)) else np.linalg.norm
+    body, hand, first, column, link = [], [], [], 0, 0
     for count in structure.links:
         for i in range(count):
             a, b = chain[:, column + i], chain[:, column + i + 1]
+            along = fractions[link]
             if i == count - 1:
-                along = tip_exclusion / np.linalg.norm(b - a)
-                body += [a + f * (1 - along) * (b - a) for f in fractions]
-                hand += [b - f * along * (b - a) for f in tip_fractions]
+                tip = tip_exclusion / norm(b - a)
+                body += [a + f * (1 - tip) * (b - a) for f in along]
+                hand += [b - f * tip * (b - a) for f in tip_fractions]
             else:
-                body += [a + f * (b - a) for f in fractions]
-            first += [i == 0] * len(fractions)
+                body += [a + f * (b - a) for f in along]
+            first += [i == 0] * len(along)
+            link += 1
         column += count + 1
-    return np.stack(body), np.stack(hand), np.array(first)
+    return body, hand, np.array(first)
 
 
 def _half_sizes(scenario: SpatialScenario) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -168,13 +177,14 @@ def plan_clearance(plan: Plan, scenario: SpatialScenario, backend: Backend, moti
     Negative: a collision. A box without a size is left out."""
     structure = scenario.robot.structure
     base_half, object_half = _half_sizes(scenario)
-    fractions = tuple(np.linspace(0.0, 1.0, per_link))
+    fractions = [np.linspace(0.0, 1.0, per_link)] * sum(structure.links)
     columns = sum(structure.links) + len(structure.links)
     flat = np.asarray(backend["chain_points"].map(len(plan.t))(plan.q.T, scenario.robot.parameters()))  # 3 x (columns M)
     R_b = rotation(scenario.q0[3:7])  # a reactionless plan keeps the base attitude
     worst = np.inf
     for j, time_ in enumerate(plan.t):
-        body, hand, first = link_points(flat[:, j * columns : (j + 1) * columns], structure, tip_exclusion, fractions, fractions)
+        body, hand, first = link_points(flat[:, j * columns : (j + 1) * columns], structure, tip_exclusion, fractions, fractions[0])
+        body, hand = np.stack(body), np.stack(hand)
         if object_half is not None:
             R_o, c = motion.rotation(time_), motion.center(time_)
             worst = min(worst, box_signed_distance(body, c, R_o, object_half).min() - link_radius)
@@ -346,29 +356,16 @@ def _box_norm(rel, half, p: int = 12):
     return ca.sum1((rel / half) ** p) ** (1.0 / p)
 
 
-def _symbolic_link_points(chain: ca.SX, robot, tip_exclusion: float):
-    """``link_points`` for the NLP as 3 x m SX: points at most ``0.1`` apart along
-    each link (a segment between two points outside the inflated boxes cannot reach the box
-    itself), 5 in each hand's last stretch."""
-    columns, hand, first, column = [], [], [], 0
-    tips = (0.0, 0.25, 0.5, 0.75, 1.0)
+def _spaced_fractions(robot, tip_exclusion: float) -> list[np.ndarray]:
+    """Per link (arm after arm), fractions of it at most ``SAMPLE_SPACING`` apart: a segment
+    between two points outside the inflated boxes cannot reach the box itself. The last link's
+    are of its part short of the hand's grasping stretch."""
+    out = []
     for arm in robot.arms:
         lengths = [float(np.linalg.norm(link.offset)) for link in arm.links[1:]] + [float(np.linalg.norm(arm.tip))]
-        count = len(arm.links)
-        for i, length in enumerate(lengths):
-            a, b = chain[:, column + i], chain[:, column + i + 1]
-            if i == count - 1:
-                length = max(length - tip_exclusion, 0.0)
-            fractions = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / 0.1)) + 1))
-            if i == count - 1:
-                along = tip_exclusion / ca.norm_2(b - a)
-                columns += [a + f * (1 - along) * (b - a) for f in fractions]
-                hand += [b - f * along * (b - a) for f in tips]
-            else:
-                columns += [a + f * (b - a) for f in fractions]
-            first += [i == 0] * len(fractions)
-        column += count + 1
-    return ca.horzcat(*columns), ca.horzcat(*hand), np.array(first)
+        lengths[-1] = max(lengths[-1] - tip_exclusion, 0.0)
+        out += [np.linspace(0.0, 1.0, max(2, int(np.ceil(length / SAMPLE_SPACING)) + 1)) for length in lengths]
+    return out
 
 
 def null_space_input(times: np.ndarray, w: np.ndarray, w_dot: np.ndarray):
@@ -434,7 +431,9 @@ def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float,
     # margins at a point of the path: S(H̃_bm)^2 relative to the start, the object's and base's boxes
     center, R_o = ca.SX.sym("center", 3), ca.SX.sym("R_object", 3, 3)
     chain = symbolic["chain_points"](q, p)
-    body, hand, first = _symbolic_link_points(chain, scenario.robot, options.tip_exclusion)
+    body, hand, first = link_points(chain, structure, options.tip_exclusion, _spaced_fractions(scenario.robot, options.tip_exclusion),
+                                    HAND_FRACTIONS)
+    body, hand = ca.horzcat(*body), ca.horzcat(*hand)
     gram = ca.det(Ht @ Ht.T)
     gram0 = float(ca.Function("gram", [phi], [gram])(scenario.q0[kin.BASE_CONFIGURATION_DOF :]))
     margins, names = [gram / gram0], ["S(Htilde_bm) margin"]
@@ -536,15 +535,11 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     # the guess: every joint on one quintic (eq 12's shape) to the grasp configuration
     phi0 = scenario.q0[kin.BASE_CONFIGURATION_DOF :]
 
-    def quintic(s):
-        s = np.asarray(s) / T
-        return np.stack([10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / T, (60 * s - 180 * s**2 + 120 * s**3) / T**2])
-
-    shape = quintic(times)
+    shape = np.stack(Quintic(0.0, T, 0.0, 1.0).evaluate(times))  # eq 12 from 0 to 1: value, rate, acceleration
     guess = np.concatenate([phi0[:, None] + shape[0] * (goal - phi0)[:, None], shape[1] * (goal - phi0)[:, None],
                             shape[2] * (goal - phi0)[:, None]])
     inner_points = np.array([h * (j + tau[i]) for j in range(N) for i in range(1, DEGREE + 1)])
-    inner_guess = phi0[:, None] + quintic(inner_points)[0] * (goal - phi0)[:, None]
+    inner_guess = phi0[:, None] + Quintic(0.0, T, 0.0, 1.0).evaluate(inner_points)[0] * (goal - phi0)[:, None]
     lb, ub = np.full_like(guess, -np.inf), np.full_like(guess, np.inf)
     lb[:, 0] = ub[:, 0] = guess[:, 0] = np.concatenate([phi0, np.zeros(2 * n)])  # from rest
     x = ca.vertcat(ca.vec(nodes), ca.vec(inner))
@@ -558,7 +553,7 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     lbg[a:b], ubg[a:b] = np.tile(per_point, len(phis)), np.inf
     names = np.array(t.node_names)
     final = lbg[b - len(per_point) : b]  # a view: at capture each hand's tip is on its grapple point, in the face
-    final[np.flatnonzero(names == "object clearance (hand)")[::5]] = -np.inf
+    final[np.flatnonzero(names == "object clearance (hand)")[:: len(HAND_FRACTIONS)]] = -np.inf
     a, b = span["alignment"]
     lbg[a:b], ubg[a:b] = 1.0, np.inf  # within a quarter turn: the orientation rows also vanish at a half turn
 
