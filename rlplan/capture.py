@@ -29,7 +29,7 @@ from . import spatial as kin
 from .backend import Backend, load_backend
 from .errors import ScenarioError
 from .model import base_rates
-from .optimal import _interrupts_recorded, _is_number
+from .optimal import _interrupts_recorded, _is_number, check_integer, check_non_negative
 from .plan import Plan, norms
 from .profiles import Quintic
 from .scenario import SpatialScenario
@@ -295,14 +295,9 @@ class CaptureOptions:
     verbose: bool = False
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.intervals, int) and not isinstance(self.intervals, bool) and 2 <= self.intervals <= 200):
-            raise ScenarioError("capture.intervals", f"must be an integer from 2 to 200, got {self.intervals!r}")
-        if not (isinstance(self.degree, int) and not isinstance(self.degree, bool) and 1 <= self.degree <= 9):
-            raise ScenarioError("capture.degree", f"must be an integer from 1 to 9, got {self.degree!r}")
-        for name in ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"):
-            value = getattr(self, name)
-            if not (_is_number(value) and value >= 0):
-                raise ScenarioError(f"capture.{name}", f"must be a non-negative number, got {value!r}")
+        check_integer(self, "capture", "intervals", 2, 200)
+        check_integer(self, "capture", "degree", 1, 9)
+        check_non_negative(self, "capture", ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"))
         if not (_is_number(self.dt) and self.dt > 0):
             raise ScenarioError("capture.dt", f"must be a positive number of seconds, got {self.dt!r}")
 

@@ -129,18 +129,15 @@ class OptimalOptions:
     verbose: bool = False
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.intervals, int) and not isinstance(self.intervals, bool) and 4 <= self.intervals <= 200):
-            raise ScenarioError("optimal.intervals", f"must be an integer from 4 to 200, got {self.intervals!r}")
+        check_integer(self, "optimal", "intervals", 4, 200)
         if self.objective not in ("energy", "kinetic"):
             raise ScenarioError("optimal.objective", f"must be 'energy' or 'kinetic', got {self.objective!r}")
         if self.final is not None and not (_is_number(self.final) and self.final > 0):
             raise ScenarioError("optimal.final", f"must be a positive number of seconds, got {self.final!r}")
         if self.J_margin_path is not None and not (_is_number(self.J_margin_path) and self.J_margin_path >= 0):
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
-        for name in ("S_margin", "J_margin", "clearance", "tip_exclusion", "orientation_weight", "max_time", "tolerance"):
-            value = getattr(self, name)
-            if not (_is_number(value) and value >= 0):
-                raise ScenarioError(f"optimal.{name}", f"must be a non-negative number, got {value!r}")
+        check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "orientation_weight", "max_time",
+                                             "tolerance"))
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
         for arm, angle in self.orientation.items():
@@ -150,6 +147,21 @@ class OptimalOptions:
 
 def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_integer(options, prefix: str, name: str, low: int, high: int) -> None:
+    """ScenarioError naming ``prefix.name`` unless that option is an integer in [low, high]."""
+    value = getattr(options, name)
+    if not (isinstance(value, int) and not isinstance(value, bool) and low <= value <= high):
+        raise ScenarioError(f"{prefix}.{name}", f"must be an integer from {low} to {high}, got {value!r}")
+
+
+def check_non_negative(options, prefix: str, names: tuple[str, ...]) -> None:
+    """ScenarioError naming the first of ``names`` that is not a non-negative finite number."""
+    for name in names:
+        value = getattr(options, name)
+        if not (_is_number(value) and value >= 0):
+            raise ScenarioError(f"{prefix}.{name}", f"must be a non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)
