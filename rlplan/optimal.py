@@ -2,19 +2,33 @@
 section V's future work 1 and 2: a systematic choice of via points, and the minimum-energy path.
 
 **Decisions.** They are the paper's joint-level parameterisation (eq 17). At every node
-t_k = k T/N: the joint angles φ_k and the independent joints' rates u_k. On each interval: the
-independent joints' accelerations a_k. That is a via point of every independent joint at
-every node, with its position, velocity and acceleration. The dependent joint (where
+t_k = k T/N: the joint angles φ_k, the independent joints' rates u_k and accelerations a_k,
+the accelerations linear in between (a_0 = 0: the arms start from rest without a torque
+step). That is a via point of every independent joint at every node, with its position,
+velocity and acceleration, and the path between them is the cubic that the verified plan's
+quintic splines reproduce exactly. The dependent joint (where
 |H̃_bm| is largest at the start) takes the rate of eq 17, φ̇_d = -(H̃_bm^d)^-1 H̃_bm^i u. So
 the motion is reactionless by construction at every instant, not only at collocation
 points. With the momentum zero the base attitude is constant and the system's centre of mass
 stays put, so the base position is an algebraic function of the joints: no base states.
 
-**Dynamics and objective.** Each interval is one RK4 step of (φ, u). The energy ∫ τᵀτ dt is
-integrated by the same step. τ comes from the free-floating inverse dynamics, with the
-dependent joint's acceleration chosen so that the base's angular acceleration is zero: it
-is the time derivative of the reactionless condition. Alternatives: the kinetic-energy
+**Dynamics and objective.** Each interval is one RK4 step of (φ, u), FINAL_STEPS in the final
+window. The energy ∫ τᵀτ dt is integrated by the same steps, plus ``jerk_weight`` ∫ |φ⃛|² dt of
+the independent joints. τ comes from the free-floating inverse dynamics, with the dependent
+joint's acceleration chosen so that the base's angular acceleration is zero: it is the time
+derivative of the reactionless condition. Alternatives: the kinetic-energy
 integral ∫ φ̇ᵀ H_m φ̇ dt, and a wanted end-effector orientation at capture.
+
+**Trackable by PD.** The plan is reactionless; what turns the base in flight is the PD loop's
+lag. The joints lag the plan by about τ / k_p, so they move at φ̇ - τ̇ / k_p, and zero
+momentum turns the base at about ω_b = H̃_bm τ̇ / (Ĩ_b k_p) (Ĩ_b the base's locked inertia
+about its own axis, H̃_bm the reaction row of eq 3b). That estimate is bounded by
+half of ``pd_base_rate`` on each half of every interval (τ̇ from the torques RK4 evaluates
+there); the verified plan is then simulated under PD and solved again with a lower bound if
+its base turns faster than ``pd_base_rate``. The estimate is honest only for a smooth torque
+history, which is why the accelerations are continuous and ∫ |φ⃛|² is in the cost: with
+piecewise-constant accelerations the spline through the nodes bows in every interval, and on
+III-C the simulated base rate was 2.5e-5 rad/s with the estimate swinging at the node rate.
 
 **Constraints.** At every node and at every interval's middle (the cubic Hermite midpoint):
 - S(H̃_bm^d) above a margin;
@@ -34,7 +48,7 @@ grapple points' velocity.
 
 **Verified plan.** The solution is re-planned by the exact planners (``plan_segments``):
 - a joint-level segment (eq 17) with the independent joints on C2 quintic splines through the
-  NLP's nodes;
+  NLP's nodes (the NLP's own path: a quintic reproduces a cubic);
 - then a task-level segment (eq 15) over the final window. There the end-effectors follow the
   joint-level path, corrected by quintics that take up the integration error, so the grapple
   points and their velocity are met exactly. The orientations follow the path through the
@@ -95,6 +109,17 @@ HAND_CLEARANCE = "object clearance (hand)"
 #: where inside an interval (fractions of it) the margins are imposed: the middle, and all
 #: three when a solution with the middles only collides between them
 CHECK_FRACTIONS = (0.25, 0.5, 0.75)
+#: RK4 steps per interval of the final window: the motion is fastest there, and what RK4 gets
+#: wrong the task-level segment must correct on its way to the grapple points (``replan``), a
+#: correction the PD loop then lags behind (one step left 1 mm and 1e-5 rad/s on III-C)
+FINAL_STEPS = 4
+#: the PD estimate's bound in the NLP as a share of the target for the simulated base rate:
+#: on III-C the simulation exceeds the quasi-static estimate by up to threefold
+ESTIMATE_SHARE = 0.5
+#: the factor beyond target / simulated by which a re-solve lowers the PD estimate's bound
+TIGHTEN = 0.8
+#: the PD base-rate estimate's row name (``_binding``)
+PD_RATE = "PD base-rate estimate"
 
 
 @dataclass(frozen=True)
@@ -109,8 +134,17 @@ class OptimalOptions:
     det J_gk keeps its start sign with |det J_gk| >= J_margin_path along the whole path (None:
     not imposed); clearance : m between links and the object and the base (the last
     ``tip_exclusion`` m of each end-effector link are exempt from the object: it grasps it);
-    objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt); orientation : {arm index:
-    angle (rad)} wanted at capture, weighted by ``orientation_weight``; max_time : per solve, IPOPT's
+    objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt); jerk_weight : (N m s^2)^2
+    per rad^2, the weight of ∫ |φ⃛|² dt beside the objective, which keeps the torque history
+    smooth; pd_base_rate : rad/s, the largest |ω_b| wanted when the plan is simulated under the
+    scenario's PD law (eq 13): the NLP bounds its estimate of it (|H̃_bm τ̇| / (Ĩ_b k_p), see
+    the module's docstring) at ESTIMATE_SHARE of this, the verified plan is simulated, and a
+    plan over it is solved again with the bound lowered; None: not imposed (nor under computed
+    torque, which does not lag); orientation : {arm index: angle (rad)} wanted at capture,
+    weighted by ``orientation_weight``; mu_strategy : IPOPT's barrier rule, "monotone" or
+    "adaptive" (with the probing oracle: on III-C from strategy C 63 iterations instead of 177
+    to the same optimum, but in the III-C sweep it failed at 0.04 rad/s, 90 s, where the
+    monotone rule converges); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -122,22 +156,29 @@ class OptimalOptions:
     clearance: float = 0.05
     tip_exclusion: float = 0.1
     objective: str = "energy"
+    jerk_weight: float = 100.0
+    pd_base_rate: float | None = 1e-5
     orientation: dict = field(default_factory=dict)
     orientation_weight: float = 1.0
+    mu_strategy: str = "monotone"
     max_time: float = 60.0
     tolerance: float = 1e-8
     verbose: bool = False
 
     def __post_init__(self) -> None:
         check_integer(self, "optimal", "intervals", 4, 200)
+        if self.mu_strategy not in ("monotone", "adaptive"):
+            raise ScenarioError("optimal.mu_strategy", f"must be 'monotone' or 'adaptive', got {self.mu_strategy!r}")
         if self.objective not in ("energy", "kinetic"):
             raise ScenarioError("optimal.objective", f"must be 'energy' or 'kinetic', got {self.objective!r}")
         if self.final is not None and not (_is_number(self.final) and self.final > 0):
             raise ScenarioError("optimal.final", f"must be a positive number of seconds, got {self.final!r}")
         if self.J_margin_path is not None and not (_is_number(self.J_margin_path) and self.J_margin_path >= 0):
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
-        check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "orientation_weight", "max_time",
-                                             "tolerance"))
+        if self.pd_base_rate is not None and not (_is_number(self.pd_base_rate) and self.pd_base_rate > 0):
+            raise ScenarioError("optimal.pd_base_rate", f"must be a positive number (rad/s) or None, got {self.pd_base_rate!r}")
+        check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight",
+                                             "max_time", "tolerance"))
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
         for arm, angle in self.orientation.items():
@@ -178,11 +219,12 @@ class OptimalResult:
     """What the optimiser found and how.
 
     plan : the verified plan (re-planned on the fine grid), None on failure; node_times (N+1,);
-    phi, phi_dot : (N+1, n) joint angles and rates at the nodes; phi_ddot : (N, n) the joint
-    accelerations on each interval (the dependent joint's at its start); dependent :
-    the joint taken from H̃_bm; energy : of the verified plan (N^2 m^2 s); cost : the NLP's
-    objective; IPOPT's status, iterations, times and final constraint violation; binding : the
-    violated constraint groups when it failed; margins measured on the verified plan.
+    phi, phi_dot, phi_ddot : (N+1, n) joint angles, rates and accelerations at the nodes;
+    dependent : the joint taken from H̃_bm; energy : of the verified plan (N^2 m^2 s); cost : the
+    NLP's energy integral, relative to the warm start's (its objective less the jerk and
+    orientation terms); IPOPT's status, iterations, times and final constraint violation;
+    binding : the violated constraint groups when it failed; margins measured on the verified
+    plan; pd_max_omega_base : the verified plan simulated under PD.
     """
 
     success: bool
@@ -207,14 +249,18 @@ class OptimalResult:
     min_S_J_g_arms: float = float("nan")
     min_clearance: float = float("nan")
     #: further solves: with the margins at every quarter point, then with backed-off clearances
-    #: (the plans before collided between the constraint points)
+    #: (the plans before collided between the constraint points), or with a lower PD estimate
+    #: bound (the plan before turned the base too fast under PD)
     refinements: int = 0
+    #: max |ω_b| (rad/s) of the plan simulated under the scenario's PD law; nan when not asked
+    pd_max_omega_base: float = float("nan")
 
     def describe(self) -> str:
         if self.success:
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in "
                     f"{self.solve_seconds:.2f} s ({self.intervals} intervals{f', {self.refinements} refinements' if self.refinements else ''}), min S {self.min_S:.4g}, "
-                    f"clearance {self.min_clearance:.3f} m")
+                    f"clearance {self.min_clearance:.3f} m"
+                    + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s"))
         worst = "; ".join(f"{v.name} by {v.worst:.3g} at {v.where}" for v in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 
@@ -233,7 +279,7 @@ def _layout(structure: tuple[int, ...]) -> tuple[tuple[str, int], ...]:
     """The NLP parameter vector's parts, in order."""
     k, n = len(structure), sum(structure)
     return (("p", n_parameters(structure)), ("theta_b", 1), ("com", 2), ("h", 1), ("select", n), ("center", 2),
-            ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("base_back_off", 1), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1),
+            ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("base_back_off", 1), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1), ("w_jerk", 1), ("kp", 1), ("pd_bound", 1),
             ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
             ("select_task", kin.TASK_DIM * k), ("mask", n))
 
@@ -279,7 +325,9 @@ class _Transcription:
 
     rate: ca.Function
     interval: ca.Function
+    final_interval: ca.Function
     node: ca.Function
+    node_clear: ca.Function
     window: ca.Function
     capture: ca.Function
     node_names: tuple[str, ...]
@@ -308,8 +356,12 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     phi_ddot = mask * a + (1 - mask) * z_star
     tau = ca.substitute(tau_z, z, z_star)
     density = P["w_energy"] * ca.sumsqr(tau) + P["w_kinetic"] * ca.bilin(H[nb:, nb:], phi_dot, phi_dot)
-    rate = ca.Function("rate", [phi, u, a, P_sym], [phi_dot, density, phi_ddot, tau], ["phi", "u", "a", "P"],
-                       ["phi_dot", "density", "phi_ddot", "tau"], {"cse": True})
+    # the base rate per unit joint-rate error, H̃_bm / Ĩ_b (Ĩ_b the base's inertia with its
+    # translation eliminated): PD's lag τ̇ / k_p times it is the base rate the lag causes
+    H_b, lin = H[:nb, :nb], kin.LINEAR_DIM
+    I_b = H_b[lin, lin] - ca.dot(H_b[lin, :lin].T, ca.solve(H_b[:lin, :lin], H_b[:lin, lin]))
+    rate = ca.Function("rate", [phi, u, a, P_sym], [phi_dot, density, phi_ddot, tau, Htilde_bm.T / I_b], ["phi", "u", "a", "P"],
+                       ["phi_dot", "density", "phi_ddot", "tau", "reaction"], {"cse": True})
 
     # node margins: S(Htilde_bm^d)^2 relative to the start, object and base clearances, signed det J_gk
     samples, tips = _link_samples(q, P["p"], structure, P["tip"])
@@ -345,6 +397,9 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     node_names = (("S(Htilde_bm^d) margin",) + ("object clearance",) * samples.shape[1] + hand * k
                   + ("base clearance",) * len(keep) + tuple(f"S(J_g{arm + 1}) margin" for arm in range(k)))
     node = ca.Function("node", [phi, P_sym], [margins], {"cse": True})
+    # without the path's det J_gk rows, for when they are not imposed: their Hessian cost a
+    # quarter of an iteration on III-C
+    node_clear = ca.Function("node_clear", [phi, P_sym], [margins[: -k]], {"cse": True})
 
     # the closing task-level window: S(Htilde_bh^d)^2 of the dependent task coordinates, det(J_gk)^2
     A_d = Htilde_bh * (1 - P["select_task"].T)
@@ -352,27 +407,43 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     window_names = (("S(Htilde_bh^d) margin (final segment)",) + tuple(f"S(J_g{arm + 1}) margin (final segment)" for arm in range(k))
                     + tuple(f"det J_g{arm + 1} keeps its sign (final segment)" for arm in range(k)))
 
-    # an interval: one RK4 step of (phi, u) under the constant independent accelerations, the
-    # cost integrated by the same step
-    y, control, h = ca.SX.sym("y", 2 * n), ca.SX.sym("a", n), P["h"]
+    # an interval: RK4 steps of (phi, u) with the independent accelerations linear from a0 to
+    # a1 (exact for them), the cost integrated by the same steps
+    y, a0, a1, h = ca.SX.sym("y", 2 * n), ca.SX.sym("a0", n), ca.SX.sym("a1", n), P["h"]
 
-    def f(state):
-        phi_dot_, density_, _, _ = rate(state[:n], state[n:], control, P_sym)
-        return ca.vertcat(phi_dot_, mask * control), density_
+    def f(state, s):
+        accel = (1 - s) * a0 + s * a1
+        phi_dot_, density_, _, tau_, reaction_ = rate(state[:n], state[n:], accel, P_sym)
+        return ca.vertcat(phi_dot_, mask * accel), density_, tau_, reaction_
 
-    k1, e1 = f(y)
-    k2, e2 = f(y + h / 2 * k1)
-    k3, e3 = f(y + h / 2 * k2)
-    k4, e4 = f(y + h * k3)
-    y_next = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    cost = P["scale"] * h / 6 * (e1 + 2 * e2 + 2 * e3 + e4)
-    # the joint path inside the interval, a cubic Hermite of both ends' angles and rates (fourth
-    # order): the margins are imposed at CHECK_FRACTIONS of it, so a link cannot sweep through
-    # the base or the object between nodes unseen
-    data = ca.horzcat(y[:n], h * k1[:n], y_next[:n], h * f(y_next)[0][:n])
-    checks = data @ ca.DM(cubic_hermite_weights(CHECK_FRACTIONS).T)
-    interval = ca.Function("interval", [y, control, P_sym], [y_next, cost, checks], ["y", "a", "P"],
-                           ["y_next", "cost", "phi_checks"], {"cse": True})
+    def interval(name: str, steps: int) -> ca.Function:
+        hs, state, energy, torques, first_rate = h / steps, y, 0, {}, None
+        for m in range(steps):
+            s = m / steps
+            k1, e1, tau1, reaction1 = f(state, s)
+            k2, e2, _, _ = f(state + hs / 2 * k1, s + 0.5 / steps)
+            k3, e3, tau3, reaction3 = f(state + hs / 2 * k2, s + 0.5 / steps)
+            k4, e4, tau4, _ = f(state + hs * k3, s + 1 / steps)
+            if m == 0:
+                first_rate = k1
+            torques.setdefault(s, (tau1, reaction1))
+            torques.setdefault(s + 0.5 / steps, (tau3, reaction3))
+            torques[1.0] = (tau4, None)
+            state = state + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            energy = energy + P["scale"] * hs / 6 * (e1 + 2 * e2 + 2 * e3 + e4)
+        cost = energy + P["scale"] * P["w_jerk"] * h * ca.sumsqr((a1 - a0) / h)
+        # the PD base-rate estimate on each half of the interval, τ̇ by the difference of the
+        # torques RK4 evaluates anyway (start, middle, end), over its bound
+        (tau_start, _), (tau_middle, reaction), (tau_end, _) = torques[0.0], torques[0.5], torques[1.0]
+        scale = 2 / (h * P["kp"] * P["pd_bound"])
+        lags = scale * ca.vertcat(ca.dot(reaction, tau_middle - tau_start), ca.dot(reaction, tau_end - tau_middle))
+        # the joint path inside the interval, a cubic Hermite of both ends' angles and rates
+        # (fourth order): the margins are imposed at CHECK_FRACTIONS of it, so a link cannot
+        # sweep through the base or the object between nodes unseen
+        data = ca.horzcat(y[:n], h * first_rate[:n], state[:n], h * f(state, 1.0)[0][:n])
+        checks = data @ ca.DM(cubic_hermite_weights(CHECK_FRACTIONS).T)
+        return ca.Function(name, [y, a0, a1, P_sym], [state, cost, checks, lags, energy], ["y", "a0", "a1", "P"],
+                           ["y_next", "cost", "phi_checks", "pd_rate", "energy"], {"cse": True})
 
     # capture: translations and their velocities at T; the orientation wanted as a cost
     pose = symbolic["ee_pose"](q, P["p"])
@@ -382,7 +453,8 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     orientation = ca.sum1(P["theta_weight"] * (angles - P["theta_wanted"]) ** 2)
     capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
                           [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation], {"cse": True})
-    return _Transcription(rate, interval, node, window, capture, node_names, window_names)
+    return _Transcription(rate, interval("interval", 1), interval("final_interval", FINAL_STEPS), node, node_clear, window,
+                          capture, node_names, window_names)
 
 
 def arm_block_det(J_g, arm: int, column: int, count: int):
@@ -404,15 +476,16 @@ class _NLP:
     margin_points: tuple[float, ...]
     window_points: tuple[float, ...]
     dense: bool
+    node_names: tuple[str, ...]
 
 
-def _points(Y, checks, n: int, intervals: range, every: bool) -> tuple[list, list[float]]:
+def _points(Y, checks, n: int, intervals: range, fractions: tuple[float, ...]) -> tuple[list, list[float]]:
     """Columns of joint angles to impose margins at, and their times in intervals: each
-    interval's check points (only its middle unless ``every``), then its closing node."""
+    interval's check points at ``fractions`` (of CHECK_FRACTIONS), then its closing node."""
     columns, where = [], []
     for k in intervals:
         for m, s in enumerate(CHECK_FRACTIONS):
-            if every or s == 0.5:
+            if s in fractions:
                 columns.append(checks[:, len(CHECK_FRACTIONS) * k + m])
                 where.append(k + s)
         columns.append(Y[:n, k + 1])
@@ -420,46 +493,63 @@ def _points(Y, checks, n: int, intervals: range, every: bool) -> tuple[list, lis
     return columns, where
 
 
+def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
+    """The interval function's outputs over all intervals, side by side (columns): ``first``
+    ordinary intervals, then the final window's finer ones. Y (2n, N+1), A (n, N+1), MX or numbers."""
+    N = Y.shape[1] - 1
+    ordinary = t.interval.map(first, "serial")(Y[:, :first], A[:, :first], A[:, 1 : first + 1], P)
+    final = t.final_interval.map(N - first, "serial")(Y[:, first:N], A[:, first:N], A[:, first + 1 :], P)
+    return [ca.horzcat(a, b) for a, b in zip(ordinary, final)]
+
+
 @lru_cache(maxsize=16)
-def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False) -> _NLP:
-    """The MX problem: node states and interval controls as variables, the interval map.
-    ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle."""
+def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False) -> _NLP:
+    """The MX problem: node states and accelerations as variables, the interval map.
+    ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle; ``path_J``:
+    with the rows of det J_gk along the path (``J_margin_path``)."""
     t = _transcription(structure)
     n = sum(structure)
     Y = ca.MX.sym("Y", 2 * n, N + 1)
-    A = ca.MX.sym("A", n, N)
-    P = ca.MX.sym("P", t.interval.size1_in(2))
-    y_next, cost, checks = t.interval.map(N, "serial")(Y[:, :-1], A, P)
+    A = ca.MX.sym("A", n, N + 1)
+    P = ca.MX.sym("P", t.interval.size1_in(3))
     first = N - final_intervals
-    columns, margin_points = _points(Y, checks, n, range(N), every=dense)
-    margins = t.node.map(len(columns), "serial")(ca.horzcat(*columns), P)
+    y_next, cost, checks, pd_rate, _ = _intervals(t, Y, A, P, first)
+    columns, margin_points = _points(Y, checks, n, range(N), CHECK_FRACTIONS if dense else (0.5,))
+    node = t.node if path_J else t.node_clear
+    margins = node.map(len(columns), "serial")(ca.horzcat(*columns), P)
     # the final window at its opening node and every middle and node after it: S and |det J_gk|
     # above their margins, and det J_gk without a sign change between neighbours (the
     # task-level segment inverts J_g, so it must not pass through a dynamic singularity)
-    middles, window_points = _points(Y, checks, n, range(first, N), every=False)
+    middles, window_points = _points(Y, checks, n, range(first, N), (0.5,))
     values = t.window.map(len(middles) + 1, "serial")(ca.horzcat(Y[:n, first], *middles), P)
     dets = values[1:, :]
     window = ca.vertcat(values[0, :], dets**2, ca.horzcat(dets[:, :-1] * dets[:, 1:], ca.MX.zeros(dets.shape[0], 1)))
     capture, orientation = t.capture(Y[:, -1], P)
-    parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
+    parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture,
+             "pd_rate": ca.vec(pd_rate)}
     rows, start = {}, 0
     for name, part in parts.items():
         rows[name] = (start, start + part.numel())
         start += part.numel()
     problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(cost) + orientation, "g": ca.vertcat(*parts.values())}
-    return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense)
+    names = t.node_names if path_J else t.node_names[: -len(structure)]
+    return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names)
 
 
 @lru_cache(maxsize=16)
-def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool) -> ca.Function:
+def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
+            mu_strategy: str = "monotone") -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
-    the expansion. A refinement (``nlp.dense``) starts from a solution, so its barrier starts
-    small: IPOPT's default of 0.1 would push the iterate off the optimum it is to correct."""
-    refine = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if nlp.dense else {}
+    the expansion. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
+    oracle (see OptimalOptions). A refinement starts from a solution, so its barrier starts small
+    and stays monotone: IPOPT's default of 0.1, or the adaptive rule, would push the iterate off
+    the optimum it is to correct."""
+    barrier = ({"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine
+               else {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {})
     return ca.nlpsol("rlplan_nlp", "ipopt", nlp.problem, {"print_time": False, "expand": True, "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
-        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **refine}})
+        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **barrier}})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -495,12 +585,38 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         "half": np.asarray(scenario.robot.base.size) / 2 + options.clearance, "base_back_off": [0.0], "sign_J": signs,
         "S_task_scale": [1.0 / S_bh0**2],
         "w_energy": [1.0 if options.objective == "energy" else 0.0], "w_kinetic": [1.0 if options.objective == "kinetic" else 0.0],
+        "w_jerk": [options.jerk_weight], "kp": [scenario.control.kp], "pd_bound": [ESTIMATE_SHARE * (_pd_bound(scenario, options) or 1.0)],
         "scale": [1.0 / max(reference, 1e-12)],
         "target": [obj.grapple[a][j] for a in range(k) for j in range(2)],
         "target_v": [obj.grapple_velocity(a)[j] for a in range(k) for j in range(2)],
         "theta_wanted": wanted, "theta_weight": weight, "select_task": mask_t, "mask": 1.0 - np.eye(n)[dependent],
     }
     return np.concatenate([np.asarray(values[name], dtype=float).ravel() for name, _ in _layout(structure)])
+
+
+def pd_base_rate(backend: Backend, scenario: Scenario, plan: Plan) -> float:
+    """max |ω_b| (rad/s) of ``plan`` simulated under the PD law of eq 13 with the scenario's gains."""
+    from .simulator import SimulationOptions, simulate_plan
+
+    control = scenario.control
+    options = SimulationOptions(law="pd", kp=control.kp, kd=control.kd)
+    return float(simulate_plan(backend, scenario.robot.parameters(), plan, options).metrics.max_omega_base)
+
+
+def _tightened(P: np.ndarray, structure, ratio: float) -> np.ndarray:
+    """The parameters with the PD estimate's bound scaled by TIGHTEN times ``ratio`` (the target
+    over the simulated base rate, < 1): on III-C the simulation exceeded the estimate up to 3.7-fold."""
+    P = P.copy()
+    _unpack(P, structure)["pd_bound"][:] *= TIGHTEN * ratio
+    return P
+
+
+def _pd_bound(scenario: Scenario, options: OptimalOptions) -> float | None:
+    """The PD base-rate target (rad/s), None when there is none: not asked, no PD law, or no
+    proportional gain to lag behind."""
+    if options.pd_base_rate is None or scenario.control.law != "pd" or scenario.control.kp <= 0:
+        return None
+    return float(options.pd_base_rate)
 
 
 def _backed_off(P: np.ndarray, structure, contacts) -> np.ndarray:
@@ -605,10 +721,11 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     times = h * np.arange(N + 1)
     guess = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
     Y0 = np.vstack([guess[:, 0, :].T, guess[:, 1, :].T])
-    A0 = np.diff(Y0[n:], axis=1) / h
+    A0 = guess[:, 2, :].T.copy()
     lbY, ubY = np.full_like(Y0, -np.inf), np.full_like(Y0, np.inf)
     lbY[:, 0] = ubY[:, 0] = Y0[:, 0] = np.concatenate([q0[kin.BASE_DOF:], np.zeros(n)])  # from rest
     lbA, ubA = np.full_like(A0, -np.inf), np.full_like(A0, np.inf)
+    lbA[:, 0] = ubA[:, 0] = A0[:, 0] = 0.0  # and without a torque step: PD starts from zero torque
     # the dependent joint's own u and a do not enter (eq 17 replaces its rate): fix them at zero
     lbY[n + dependent], ubY[n + dependent], Y0[n + dependent] = 0.0, 0.0, 0.0
     lbA[dependent], ubA[dependent], A0[dependent] = 0.0, 0.0, 0.0
@@ -618,36 +735,56 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
 
     # solve with the margins at the intervals' middles. If the verified plan collides between
     # them, solve again from that solution with the margins at every quarter point, and then,
-    # while it still does, with the violated clearances backed off (``_backed_off``)
+    # while it still does, with the violated clearances backed off (``_backed_off``). If it is
+    # clear but turns the base too fast under PD in simulation, solve again with the estimate's
+    # bound lowered in proportion (``_tightened``)
+    target = _pd_bound(scenario, options)
     rounds: list[_Round] = []
+    dense = False
     for attempt in range(1 + REFINEMENTS):
-        nlp = _nlp(structure, N, final_intervals, attempt > 0)
+        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
-        solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius)
+        solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
+                              refine=attempt > 0, pd_rate=target is not None)
         if solved.success:
             Y, A = _split(solved.x, n, N)
             plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
-            solved = replace(solved, plan=plan, clearances=clearances(plan, scenario, backend))
+            c = clearances(plan, scenario, backend)
+            solved = replace(solved, plan=plan, clearances=c,
+                             pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
-        if not solved.success or not solved.plan.ok or solved.clearances.collision_free:
+        if not solved.success or not solved.plan.ok:
             break
         x0 = solved.x
-        if attempt > 0:
-            P = _backed_off(P, structure, solved.clearances.contacts)
+        if not solved.clearances.collision_free:
+            if dense:
+                P = _backed_off(P, structure, solved.clearances.contacts)
+            dense = True
+        elif target is not None and solved.pd_omega > target:
+            P = _tightened(P, structure, target / solved.pd_omega)
+        else:
+            break
     iterations = sum(r.iterations for r in rounds)
     if progress is not None:
         progress(iterations)
     # a refinement that fails leaves the last verified (if colliding) plan as the answer
-    chosen = next((r for r in reversed(rounds) if r.success), rounds[-1])
-    status = chosen.status if chosen is rounds[-1] else f"{chosen.status} (a refinement then stopped: {rounds[-1].status})"
+    # the last verified clear plan that meets the PD target, else the clear one that comes
+    # nearest to it, else the last verified plan
+    clear = [r for r in rounds if r.success and r.plan.ok and r.clearances.collision_free]
+    meets = [r for r in clear if target is None or r.pd_omega <= target]
+    chosen = (meets[-1] if meets else min(clear, key=lambda r: r.pd_omega) if clear
+              else next((r for r in reversed(rounds) if r.success), rounds[-1]))
+    status = (chosen.status if chosen is rounds[-1] else f"{chosen.status} (a refinement then stopped: {rounds[-1].status})"
+              if not rounds[-1].success else f"{chosen.status} (the best of {len(rounds)} solves)")
     Y, A = _split(chosen.x, n, N)
     g, lbg, ubg = chosen.g, chosen.lbg, chosen.ubg
     violation = float(max(np.max(np.maximum(lbg - g, 0), initial=0), np.max(np.maximum(g - ubg, 0), initial=0)))
-    rates = [np.asarray(v) for v in _transcription(structure).rate.map(N)(Y[:-1, :n].T, Y[:-1, n:].T, A.T, chosen.P)]
-    phi_dot = np.vstack([rates[0].T, np.asarray(_transcription(structure).rate(Y[-1, :n], Y[-1, n:], A[-1], chosen.P)[0]).T])
-    common = dict(node_times=times, phi=Y[:, :n], phi_dot=phi_dot, phi_ddot=rates[2].T, dependent=f"phi{dependent + 1}",
-                  cost=chosen.cost, iterations=iterations, solve_seconds=sum(r.seconds for r in rounds),
+    t = _transcription(structure)
+    rates = [np.asarray(v).T for v in t.rate.map(N + 1)(Y[:, :n].T, Y[:, n:].T, A.T, chosen.P)]
+    energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - final_intervals)[4]).sum())
+    common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
+                  cost=energy, iterations=iterations, solve_seconds=sum(r.seconds for r in rounds),
                   setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
                   refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times))
     if not chosen.success:
@@ -655,10 +792,13 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     plan, c = chosen.plan, chosen.clearances
     ok = plan.ok and c.collision_free
     why = "" if ok else (f", but the re-planned path is {plan.status}" if not plan.ok else ", but the re-planned path collides")
+    if ok and target is not None and not chosen.pd_omega <= target:
+        why = f", but under PD the base turns at {chosen.pd_omega:.3g} rad/s (target {target:g})"
     final_rows = plan.segment == plan.segment.max()
     return OptimalResult(ok, status + why, plan, energy=plan_energy(backend, p, plan) if plan.ok else float("nan"),
                          min_S=float(plan.S.min()), min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),
-                         min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum), **common)
+                         min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum),
+                         pd_max_omega_base=chosen.pd_omega, **common)
 
 
 @dataclass(frozen=True)
@@ -679,11 +819,13 @@ class _Round:
     seconds: float
     plan: Plan | None = None
     clearances: object = None
+    #: max |ω_b| of the plan simulated under PD (rad/s); nan when not simulated
+    pd_omega: float = float("nan")
 
 
-def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float) -> _Round:
-    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose))
-    lbg, ubg = _bounds(nlp, options, hand_slack)
+def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool, pd_rate: bool) -> _Round:
+    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy)
+    lbg, ubg = _bounds(nlp, options, hand_slack, pd_rate)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
         solution = solver(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
@@ -697,30 +839,32 @@ def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack
 
 
 def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
-    """The node states (N+1, 2n) and the interval accelerations (N, n) of a solution vector."""
-    return x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n), x[2 * n * (N + 1) :].reshape(N, n)
+    """The node states (N+1, 2n) and the node accelerations (N+1, n) of a solution vector."""
+    return x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n), x[2 * n * (N + 1) :].reshape(N + 1, n)
 
 
-def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0):
+def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0, pd_rate: bool = True):
     """lbg, ubg: equalities at zero, margins from the options (a disabled one at -inf);
-    ``hand_slack``: m by which the hand's rows at capture may fall short (its back-off)."""
-    t = _transcription(nlp.structure)
-    k = len(nlp.structure)
-    size = nlp.rows["capture"][1]
+    ``hand_slack``: m by which the hand's rows at capture may fall short (its back-off);
+    ``pd_rate``: the PD base-rate rows bounded (they are scaled by the bound: within ±1)."""
+    size = nlp.rows["pd_rate"][1]
     lbg, ubg = np.zeros(size), np.zeros(size)
     a, b = nlp.rows["margins"]
-    per_node = np.zeros(len(t.node_names))
+    names = np.array(nlp.node_names)
+    per_node = np.zeros(len(names))
     per_node[0] = options.S_margin**2
-    per_node[-k:] = -np.inf if options.J_margin_path is None else options.J_margin_path
+    if options.J_margin_path is not None:  # else the NLP has no such rows (``_nlp``'s path_J)
+        per_node[np.char.startswith(names, "S(J_g")] = options.J_margin_path
     lbg[a:b], ubg[a:b] = np.tile(per_node, (b - a) // len(per_node)), np.inf
     # at capture the end-effector is at the grapple point (the capture equalities): its
     # clearance row there would repeat them, a degenerate constraint for IPOPT
     last = lbg[a + len(per_node) * (len(nlp.margin_points) - 1) : b]  # a view: the final node's rows
-    names = np.array(t.node_names)
     last[names == END_EFFECTOR_CLEARANCE] = -np.inf
     last[names == HAND_CLEARANCE] = -hand_slack
     a, b = nlp.rows["window"]
     lbg[a:b], ubg[a:b] = _window_lower(nlp, options), np.inf
+    a, b = nlp.rows["pd_rate"]
+    lbg[a:b], ubg[a:b] = (-1.0, 1.0) if pd_rate else (-np.inf, np.inf)
     return lbg, ubg
 
 
@@ -751,11 +895,12 @@ def _binding(nlp: _NLP, g, lbg, ubg, times) -> tuple[Violation, ...]:
     n = sum(nlp.structure)
     named = []  # (name, time) per row, in the order of g
     named += [("shooting continuity", times[1 + i // (2 * n)]) for i in range(2 * n * nlp.N)]
-    m, h = len(t.node_names), times[1] - times[0]
-    named += [(t.node_names[i % m], h * nlp.margin_points[i // m]) for i in range(m * len(nlp.margin_points))]
+    m, h = len(nlp.node_names), times[1] - times[0]
+    named += [(nlp.node_names[i % m], h * nlp.margin_points[i // m]) for i in range(m * len(nlp.margin_points))]
     named += [(t.window_names[max(kind, 0)], h * nlp.window_points[point]) for kind, point in _window_rows(nlp)]
     half = (nlp.rows["capture"][1] - nlp.rows["capture"][0]) // 2
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
+    named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
     merged: dict[str, Violation] = {}
     for row, (name, when) in enumerate(named):
         worst = max(lbg[row] - g[row], g[row] - ubg[row])
@@ -796,10 +941,9 @@ def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: in
     joints = coordinate_names("joint", structure)
     independent = tuple(j for i, j in enumerate(joints) if i != dependent)
     T, t_split = scenario.duration, float(times[split])
-    # C2 through the nodes: each node's acceleration the mean of its intervals' (the NLP's are
-    # piecewise constant), so the torques have no steps for the PD tracking to chase
-    node_accel = np.vstack([a[:1], (a[:-1] + a[1:]) / 2, a[-1:]])
-    profiles = {joints[i]: QuinticSpline(times, phi[:, i], u[:, i], node_accel[:, i]) for i in range(n) if i != dependent}
+    # the NLP's accelerations are linear between the nodes, so its path is cubic there and the
+    # quintic pieces reproduce it
+    profiles = {joints[i]: QuinticSpline(times, phi[:, i], u[:, i], a[:, i]) for i in range(n) if i != dependent}
     path = plan_segments(backend, p, scenario.q0, (SegmentSpec("joint", T, independent, profiles=profiles),),
                          scenario.planner, scenario_hash=scenario.hash)
     if not path.ok:
@@ -853,7 +997,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     out = Path(args.out) if args.out else Path("results") / f"{scenario.label.replace(':', '_')}-optimal.npz"
     save_plan(result.plan, out, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
-        "dependent_joint": result.dependent,
+        "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
         "warm_start": result.warm_start, "intervals": result.intervals}})
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out}")

@@ -15,7 +15,8 @@ from rlplan.optimal import OptimalOptions, optimize, plan_energy
 from rlplan.scenario import load_scenario
 
 
-@pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")}])
+@pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
+                                 {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"}, {"mu_strategy": "probing"}])
 def test_invalid_options_name_the_field(bad):
     with pytest.raises(ScenarioError) as info:
         OptimalOptions(**bad)
@@ -92,6 +93,119 @@ def test_the_iii_c_optimum_is_reactionless_in_simulation(iii_c_optimum, paper_ba
     scenario, _, result = iii_c_optimum
     sim = simulate_plan(paper_backend, scenario.robot.parameters(), result.plan, SimulationOptions(law="computed_torque"))
     assert sim.metrics.max_omega_base < 1e-10
+
+
+def test_the_iii_c_optimum_keeps_the_base_still_under_pd(iii_c_optimum, paper_backend):
+    """The issue's figure: under the paper's PD law (eq 13, gains 49/16) the base turns at most
+    1e-5 rad/s, and the result reports that simulation's figure."""
+    from rlplan.simulator import SimulationOptions, simulate_plan
+
+    scenario, _, result = iii_c_optimum
+    control = scenario.control
+    assert (control.law, control.kp, control.kd) == ("pd", 49.0, 16.0)
+    sim = simulate_plan(paper_backend, scenario.robot.parameters(), result.plan,
+                        SimulationOptions(law="pd", kp=control.kp, kd=control.kd))
+    assert sim.metrics.max_omega_base <= 1e-5
+    assert sim.metrics.tracking_error > 1e-5  # PD lags (it is not computed torque in disguise)
+    assert result.pd_max_omega_base == pytest.approx(sim.metrics.max_omega_base, rel=1e-9)
+    assert "under PD max |ω_b|" in result.describe()
+
+
+def test_the_verified_plan_is_the_nlps_own_path(iii_c_optimum):
+    """The NLP's accelerations are linear between nodes, so its independent joints are cubics
+    there, which the verified plan's quintic splines reproduce; and the arms start from rest
+    without an acceleration (no torque step for PD to chase)."""
+    scenario, _, result = iii_c_optimum
+    plan = result.plan
+    dependent = int(result.dependent[3:]) - 1
+    independent = [i for i in range(plan.q.shape[1] - 3) if i != dependent]
+    joint_level = result.node_times <= plan.t[plan.segment == 0][-1] + 1e-9
+    rows = [int(np.argmin(np.abs(plan.t - t))) for t in result.node_times[joint_level]]
+    np.testing.assert_allclose(plan.q[rows][:, 3:][:, independent], result.phi[joint_level][:, independent], atol=1e-9)
+    np.testing.assert_allclose(plan.qdot[rows][:, 3:][:, independent], result.phi_dot[joint_level][:, independent], atol=1e-9)
+    assert np.abs(result.phi_ddot[0]).max() == 0.0 and np.abs(plan.qddot[0]).max() < 1e-12
+
+
+def test_the_pd_estimate_uses_the_base_rate_per_joint_rate():
+    """The transcription's reaction row times any joint rates is minus the base's angular rate
+    that zero momentum gives (H_b v_b + H_bm φ̇ = 0), rates that are not reactionless included."""
+    import casadi as ca
+
+    from rlplan.backend import load_backend
+    from rlplan.optimal import _configuration, _parameters, _transcription, _unpack
+
+    scenario = load_scenario("paper:III-C")
+    structure, p = scenario.robot.structure, scenario.robot.parameters()
+    inertia = load_backend(structure, prefer="casadi")["inertia"]
+    P = _parameters(scenario, OptimalOptions(), 0, 10.0, 1.0, np.ones(6), 1.0)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        phi = scenario.q0[3:] + rng.normal(scale=0.5, size=6)
+        reaction = np.asarray(_transcription(structure).rate(phi, np.zeros(6), np.zeros(6), P)[4]).ravel()
+        q = np.asarray(_configuration(ca.DM(phi), _unpack(ca.DM(P), structure), structure)).ravel()
+        H = np.asarray(inertia(q, p)[0])
+        phi_dot = rng.normal(size=6)
+        v_b = -np.linalg.solve(H[:3, :3], H[:3, 3:] @ phi_dot)
+        assert reaction @ phi_dot == pytest.approx(-v_b[2], rel=1e-10, abs=1e-14)
+
+
+def test_the_pd_target_is_only_set_for_a_pd_law():
+    from dataclasses import replace
+
+    from rlplan.optimal import _pd_bound
+
+    scenario = load_scenario("paper:III-C")
+    assert _pd_bound(scenario, OptimalOptions()) == 1e-5
+    assert _pd_bound(scenario, OptimalOptions(pd_base_rate=None)) is None
+    assert _pd_bound(replace(scenario, control=replace(scenario.control, law="computed_torque")), OptimalOptions()) is None
+
+
+def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum, paper_backend, monkeypatch):
+    """The first verified plan is reported turning the base at twice the target under PD: the
+    NLP is solved again from it with the estimate's bound lowered in proportion, and the
+    answer meets the target in simulation."""
+    import rlplan.optimal as optimal
+
+    scenario, strategies, first = iii_c_optimum
+    simulated, ratios = [], []
+    real_rate, real_tightened = optimal.pd_base_rate, optimal._tightened
+
+    def first_too_fast(backend, scenario, plan):
+        simulated.append(real_rate(backend, scenario, plan))
+        return 2e-5 if len(simulated) == 1 else simulated[-1]
+
+    def tightened(P, structure, ratio):
+        ratios.append(ratio)
+        return real_tightened(P, structure, ratio)
+
+    monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
+    monkeypatch.setattr(optimal, "_tightened", tightened)
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
+                      warm_label="C")
+    assert ratios == [pytest.approx(0.5)] and result.refinements == 1, result.describe()
+    assert result.success and result.pd_max_omega_base == simulated[-1] <= 1e-5
+
+
+def test_tightening_lowers_only_the_pd_bound():
+    from rlplan.optimal import TIGHTEN, _layout, _tightened, _unpack
+
+    structure = (3, 3)
+    P = np.arange(1.0, 1.0 + sum(size for _, size in _layout(structure)))
+    after = _unpack(_tightened(P, structure, 0.5), structure)
+    for name, value in _unpack(P, structure).items():
+        np.testing.assert_allclose(after[name], value * (TIGHTEN * 0.5 if name == "pd_bound" else 1.0), err_msg=name)
+
+
+def test_the_path_det_rows_are_in_the_nlp_only_when_imposed():
+    from rlplan.optimal import _bounds, _nlp
+
+    plain, with_J = _nlp((3, 3), 6, 1, False, False), _nlp((3, 3), 6, 1, False, True)
+    assert with_J.node_names == plain.node_names + ("S(J_g1) margin", "S(J_g2) margin")
+    a, b = with_J.rows["margins"]
+    lbg = _bounds(with_J, OptimalOptions(intervals=6, J_margin_path=0.03))[0][a:b]
+    names = np.tile(with_J.node_names, (b - a) // len(with_J.node_names))
+    assert np.all(lbg[np.char.startswith(names, "S(J_g")] == 0.03)
+    assert plain.rows["margins"][1] - plain.rows["margins"][0] == (b - a) - 2 * len(plain.margin_points)
 
 
 def test_backing_off_raises_only_the_violated_clearances():
