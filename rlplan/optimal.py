@@ -114,7 +114,8 @@ CHECK_FRACTIONS = (0.25, 0.5, 0.75)
 #: correction the PD loop then lags behind (one step left 1 mm and 1e-5 rad/s on III-C)
 FINAL_STEPS = 4
 #: the PD estimate's bound in the NLP as a share of the target for the simulated base rate:
-#: on III-C the simulation exceeds the quasi-static estimate by up to threefold
+#: on III-C plans simulated at 0.6 to 3.8 times the bound, so one that meets it may still miss
+#: the target (hence the simulation after each solve)
 ESTIMATE_SHARE = 0.5
 #: the factor beyond target / simulated by which a re-solve lowers the PD estimate's bound
 TIGHTEN = 0.8
@@ -605,7 +606,7 @@ def pd_base_rate(backend: Backend, scenario: Scenario, plan: Plan) -> float:
 
 def _tightened(P: np.ndarray, structure, ratio: float) -> np.ndarray:
     """The parameters with the PD estimate's bound scaled by TIGHTEN times ``ratio`` (the target
-    over the simulated base rate, < 1): on III-C the simulation exceeded the estimate up to 3.7-fold."""
+    over the simulated base rate, < 1): on III-C plans simulated at 2.5 to 3.8 times the bound."""
     P = P.copy()
     _unpack(P, structure)["pd_bound"][:] *= TIGHTEN * ratio
     return P
