@@ -769,15 +769,22 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     iterations = sum(r.iterations for r in rounds)
     if progress is not None:
         progress(iterations)
-    # a refinement that fails leaves the last verified (if colliding) plan as the answer
-    # the last verified clear plan that meets the PD target, else the clear one that comes
-    # nearest to it, else the last verified plan
+    # the answer: the last clear plan that meets the PD target, else the clear one nearest to
+    # it, else the last verified (if colliding) plan; a refinement that fails leaves it standing
     clear = [r for r in rounds if r.success and r.plan.ok and r.clearances.collision_free]
     meets = [r for r in clear if target is None or r.pd_omega <= target]
-    chosen = (meets[-1] if meets else min(clear, key=lambda r: r.pd_omega) if clear
-              else next((r for r in reversed(rounds) if r.success), rounds[-1]))
-    status = (chosen.status if chosen is rounds[-1] else f"{chosen.status} (a refinement then stopped: {rounds[-1].status})"
-              if not rounds[-1].success else f"{chosen.status} (the best of {len(rounds)} solves)")
+    if meets:
+        chosen = meets[-1]
+    elif clear:
+        chosen = min(clear, key=lambda r: r.pd_omega)
+    else:
+        chosen = next((r for r in reversed(rounds) if r.success), rounds[-1])
+    if chosen is rounds[-1]:
+        status = chosen.status
+    elif not rounds[-1].success:
+        status = f"{chosen.status} (a refinement then stopped: {rounds[-1].status})"
+    else:
+        status = f"{chosen.status} (the best of {len(rounds)} solves)"
     Y, A = _split(chosen.x, n, N)
     g, lbg, ubg = chosen.g, chosen.lbg, chosen.ubg
     violation = float(max(np.max(np.maximum(lbg - g, 0), initial=0), np.max(np.maximum(g - ubg, 0), initial=0)))
