@@ -151,6 +151,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_plan(args) -> int:
+    from .limits import plan_limit_uses
     from .planner import plan_segments
     from .results import save_plan
 
@@ -167,6 +168,7 @@ def cmd_plan(args) -> int:
     _write_csv(csv_path, _plan_columns(plan, s.robot.structure))
     _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {plan.S.min():.4g}, "
                  f"backend {plan.backend}; wrote {out} and {csv_path}")
+    _print_limits(args, s.label, plan_limit_uses(backend, s.robot, plan))
     if not plan.ok:
         raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()} (the plan up to there is in {out})")
     return EXIT_OK
@@ -183,6 +185,8 @@ def _scenario_of_plan(path: Path):
 
 
 def cmd_simulate(args) -> int:
+    from .limits import limit_uses
+    from .planar import BASE_DOF
     from .pipeline import simulation_options
     from .planner import plan_segments
     from .results import load_plan, save_arrays
@@ -215,7 +219,14 @@ def cmd_simulate(args) -> int:
     _print(args, f"{s.label} ({sim.law}): max |omega_base| {m.max_omega_base:.3e} rad/s, momentum change "
                  f"{max(m.momentum_change):.3e}, end-effector error {max(m.ee_position_error):.3e} m, "
                  f"peak torque {max(m.peak_torque):.4g} N m; wrote {out}")
+    _print_limits(args, f"{s.label} ({sim.law})", limit_uses(s.robot, sim.t, sim.v[:, BASE_DOF:], sim.tau))
     return EXIT_OK
+
+
+def _print_limits(args, label: str, uses) -> None:
+    """One line per limit the robot sets: how much of it the motion uses, flagged when exceeded."""
+    for use in uses:
+        _print(args, f"{label}: {'EXCEEDS ITS LIMIT: ' if use.exceeded else ''}{use.describe()}")
 
 
 def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
@@ -411,7 +422,8 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
     p.add_argument("--out", help="plan file (.npz); default results/<case>-optimal.npz")
     p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default 12)")
-    p.add_argument("--warm-start", choices=("none", "A", "B", "C"), default="C", help="initial guess from a paper strategy")
+    p.add_argument("--warm-start", default="C", metavar="{none,A,B,C,FILE}",
+                   help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")

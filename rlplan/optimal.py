@@ -37,6 +37,12 @@ III-C the simulated base rate was 2.5e-5 rad/s with the estimate swinging at the
   object, which it grasps, but not into it or the base;
 - optionally, each arm's det J_gk keeping its start sign above a margin.
 
+Joint-rate and torque limits, when the scenario's links set them (``max_rate``, ``max_torque``):
+the independent joints' rates, quadratic in time and linear in the decisions, at eighths of
+every interval; the dependent joint's rate and every torque at the RK4 stage points. The
+verified plan is measured on its fine grid, and if it goes over a limit between those points
+the NLP is solved again with that joint's bound lowered by the overshoot and LIMIT_MARGIN.
+
 If the verified plan still collides between those points, the NLP is solved again from its
 solution with the margins at every interval's quarter points, and then, while it collides,
 with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
@@ -66,6 +72,7 @@ scenario of that shape in a process.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import signal
 import threading
@@ -78,17 +85,19 @@ import numpy as np
 
 from . import planar as kin
 from .backend import Backend, load_backend
-from .calls import map_columns
 from .collision import clearances
 from .coordinates import coordinate_names, mask_of
 from .errors import ScenarioError
 from .ik import arm_ik
+from .limits import QUANTITIES, LimitUse, joint_shares, limit_uses, plan_torques
 from .model import base_rates, partitioned_rates
 from .plan import Plan
 from .planner import SegmentSpec, plan_segments
 from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
 from .scenario import Scenario
+
+log = logging.getLogger("rlplan")
 
 #: the independent coordinates of the closing task-level segment: both end-effectors' translations
 TRANSLATIONS = ("x", "y")
@@ -119,8 +128,13 @@ FINAL_STEPS = 4
 ESTIMATE_SHARE = 0.5
 #: the factor beyond target / simulated by which a re-solve lowers the PD estimate's bound
 TIGHTEN = 0.8
+#: where in an interval (fractions of it) the independent joints' rates are held within their limits
+RATE_FRACTIONS = tuple(j / 8 for j in range(1, 9))
 #: the PD base-rate estimate's row name (``_binding``)
 PD_RATE = "PD base-rate estimate"
+#: the share beyond its overshoot by which a re-solve lowers the bound of a joint whose rate or
+#: torque the verified plan takes over its limit between the NLP's stage points
+LIMIT_MARGIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -216,6 +230,36 @@ class Violation:
 
 
 @dataclass(frozen=True)
+class Optimum:
+    """An optimum's nodes, all a neighbouring case needs to start from it: (N+1, n) joint
+    angles, rates and accelerations, and its energy (N^2 m^2 s, the cost's scale)."""
+
+    phi: np.ndarray
+    phi_dot: np.ndarray
+    phi_ddot: np.ndarray
+    energy: float
+
+    @property
+    def intervals(self) -> int:
+        return self.phi.shape[0] - 1
+
+    def as_dict(self) -> dict:
+        return {"phi": self.phi.tolist(), "phi_dot": self.phi_dot.tolist(), "phi_ddot": self.phi_ddot.tolist(), "energy": self.energy}
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str) -> Optimum:
+        """The nodes ``as_dict`` wrote; ScenarioError naming ``where`` when they are not there or malformed."""
+        try:
+            arrays = [np.asarray(data[name], dtype=float) for name in ("phi", "phi_dot", "phi_ddot")]
+            energy = float(data["energy"])
+        except (KeyError, TypeError, ValueError):
+            raise ScenarioError(where, "holds no optimum's nodes (write it with rlplan optimize)") from None
+        if arrays[0].ndim != 2 or any(a.shape != arrays[0].shape for a in arrays) or not all(np.isfinite(a).all() for a in arrays):
+            raise ScenarioError(where, "holds malformed nodes: three (N+1, n) arrays of finite numbers expected")
+        return cls(*arrays, energy)
+
+
+@dataclass(frozen=True)
 class OptimalResult:
     """What the optimiser found and how.
 
@@ -225,7 +269,8 @@ class OptimalResult:
     NLP's energy integral, relative to the warm start's (its objective less the jerk and
     orientation terms); IPOPT's status, iterations, times and final constraint violation;
     binding : the violated constraint groups when it failed; margins measured on the verified
-    plan; pd_max_omega_base : the verified plan simulated under PD.
+    plan; pd_max_omega_base : the verified plan simulated under PD; limits : the shares of the
+    joints' rate and torque limits it uses (success requires none above 1).
     """
 
     success: bool
@@ -255,21 +300,28 @@ class OptimalResult:
     refinements: int = 0
     #: max |ω_b| (rad/s) of the plan simulated under the scenario's PD law; nan when not asked
     pd_max_omega_base: float = float("nan")
+    #: the verified plan's largest shares of the joints' rate and torque limits (those the robot sets)
+    limits: tuple[LimitUse, ...] = ()
+
+    @property
+    def optimum(self) -> Optimum:
+        """Its nodes, to start a neighbouring case from (``optimize``'s warm_start)."""
+        return Optimum(self.phi, self.phi_dot, self.phi_ddot, self.energy if math.isfinite(self.energy) else self.cost)
 
     def describe(self) -> str:
         if self.success:
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in "
                     f"{self.solve_seconds:.2f} s ({self.intervals} intervals{f', {self.refinements} refinements' if self.refinements else ''}), min S {self.min_S:.4g}, "
                     f"clearance {self.min_clearance:.3f} m"
-                    + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s"))
+                    + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s")
+                    + "".join(f"; {use.describe()}" for use in self.limits))
         worst = "; ".join(f"{v.name} by {v.worst:.3g} at {v.where}" for v in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 
 
 def plan_energy(backend: Backend, p: np.ndarray, plan: Plan) -> float:
     """∫ τᵀτ dt along a plan, τ from the free-floating inverse dynamics (N^2 m^2 s)."""
-    tau = map_columns(backend, "inverse_dynamics", plan.q.T, plan.qdot.T, plan.qddot[:, kin.BASE_DOF:].T, p)[0].T
-    return float(np.trapezoid((tau**2).sum(axis=1), plan.t))
+    return float(np.trapezoid((plan_torques(backend, p, plan) ** 2).sum(axis=1), plan.t))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,7 +333,7 @@ def _layout(structure: tuple[int, ...]) -> tuple[tuple[str, int], ...]:
     k, n = len(structure), sum(structure)
     return (("p", n_parameters(structure)), ("theta_b", 1), ("com", 2), ("h", 1), ("select", n), ("center", 2),
             ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("base_back_off", 1), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1), ("w_jerk", 1), ("kp", 1), ("pd_bound", 1),
-            ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
+            ("rate_scale", n), ("torque_scale", n), ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
             ("select_task", kin.TASK_DIM * k), ("mask", n))
 
 
@@ -333,6 +385,10 @@ class _Transcription:
     capture: ca.Function
     node_names: tuple[str, ...]
     window_names: tuple[str, ...]
+    #: what each row of an interval's and a final interval's limits output is: (quantity, joint
+    #: (-1: the dependent one), fraction of the interval)
+    interval_limits: tuple[tuple[str, int, float], ...]
+    final_limits: tuple[tuple[str, int, float], ...]
 
 
 @lru_cache(maxsize=8)
@@ -418,6 +474,7 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
         return ca.vertcat(phi_dot_, mask * accel), density_, tau_, reaction_
 
     def interval(name: str, steps: int) -> ca.Function:
+        # torques: at the stage points RK4 evaluates anyway, {s: (τ, reaction row, φ̇)}
         hs, state, energy, torques, first_rate = h / steps, y, 0, {}, None
         for m in range(steps):
             s = m / steps
@@ -427,15 +484,15 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
             k4, e4, tau4, _ = f(state + hs * k3, s + 1 / steps)
             if m == 0:
                 first_rate = k1
-            torques.setdefault(s, (tau1, reaction1))
-            torques.setdefault(s + 0.5 / steps, (tau3, reaction3))
-            torques[1.0] = (tau4, None)
+            torques.setdefault(s, (tau1, reaction1, k1[:n]))
+            torques.setdefault(s + 0.5 / steps, (tau3, reaction3, k3[:n]))
+            torques[1.0] = (tau4, None, k4[:n])
             state = state + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             energy = energy + P["scale"] * hs / 6 * (e1 + 2 * e2 + 2 * e3 + e4)
         cost = energy + P["scale"] * P["w_jerk"] * h * ca.sumsqr((a1 - a0) / h)
         # the PD base-rate estimate on each half of the interval, τ̇ by the difference of the
         # torques RK4 evaluates anyway (start, middle, end), over its bound
-        (tau_start, _), (tau_middle, reaction), (tau_end, _) = torques[0.0], torques[0.5], torques[1.0]
+        (tau_start, _, _), (tau_middle, reaction, _), (tau_end, _, _) = torques[0.0], torques[0.5], torques[1.0]
         scale = 2 / (h * P["kp"] * P["pd_bound"])
         lags = scale * ca.vertcat(ca.dot(reaction, tau_middle - tau_start), ca.dot(reaction, tau_end - tau_middle))
         # the joint path inside the interval, a cubic Hermite of both ends' angles and rates
@@ -443,8 +500,24 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
         # sweep through the base or the object between nodes unseen
         data = ca.horzcat(y[:n], h * first_rate[:n], state[:n], h * f(state, 1.0)[0][:n])
         checks = data @ ca.DM(cubic_hermite_weights(CHECK_FRACTIONS).T)
-        return ca.Function(name, [y, a0, a1, P_sym], [state, cost, checks, lags, energy], ["y", "a0", "a1", "P"],
-                           ["y_next", "cost", "phi_checks", "pd_rate", "energy"], {"cse": True})
+        # the joint rates and torques over their limits (rows within ±1), with what each row is
+        # (quantity, joint (-1: the dependent one), fraction of the interval): the independent
+        # rates, quadratic in s and linear in the decisions, at RATE_FRACTIONS (a quadratic can
+        # bulge between three points by an eighth of its curvature: 3 % over the limit on III-C);
+        # the dependent rate and the torques at the stage points after the start (the start is
+        # the previous interval's end, or rest)
+        rows, kinds = [], []
+        for s in RATE_FRACTIONS:
+            rows.append(mask * P["rate_scale"] * (y[n:] + h * (a0 * s + (a1 - a0) * s**2 / 2)))
+            kinds += [("rate", i, s) for i in range(n)]
+        for s in sorted(torques):
+            if s > 0:
+                tau_, _, phi_dot_ = torques[s]
+                rows += [ca.dot(1 - mask, P["rate_scale"] * phi_dot_), P["torque_scale"] * tau_]
+                kinds += [("rate", -1, s)] + [("torque", i, s) for i in range(n)]
+        function = ca.Function(name, [y, a0, a1, P_sym], [state, cost, checks, lags, energy, ca.vertcat(*rows)], ["y", "a0", "a1", "P"],
+                               ["y_next", "cost", "phi_checks", "pd_rate", "energy", "limits"], {"cse": True})
+        return function, tuple(kinds)
 
     # capture: translations and their velocities at T; the orientation wanted as a cost
     pose = symbolic["ee_pose"](q, P["p"])
@@ -454,8 +527,10 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     orientation = ca.sum1(P["theta_weight"] * (angles - P["theta_wanted"]) ** 2)
     capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
                           [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation], {"cse": True})
-    return _Transcription(rate, interval("interval", 1), interval("final_interval", FINAL_STEPS), node, node_clear, window,
-                          capture, node_names, window_names)
+    ordinary, ordinary_limits = interval("interval", 1)
+    final, final_limits = interval("final_interval", FINAL_STEPS)
+    return _Transcription(rate, ordinary, final, node, node_clear, window, capture, node_names, window_names, ordinary_limits,
+                          final_limits)
 
 
 def arm_block_det(J_g, arm: int, column: int, count: int):
@@ -500,21 +575,27 @@ def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
     N = Y.shape[1] - 1
     ordinary = t.interval.map(first, "serial")(Y[:, :first], A[:, :first], A[:, 1 : first + 1], P)
     final = t.final_interval.map(N - first, "serial")(Y[:, first:N], A[:, first:N], A[:, first + 1 :], P)
-    return [ca.horzcat(a, b) for a, b in zip(ordinary, final)]
+    # the limits' rows differ in number between the two kinds of interval: one column, interval after interval
+    same = [ca.horzcat(a, b) for a, b in zip(ordinary[:-1], final[:-1])]
+    return [*same, ca.vertcat(ca.vec(ordinary[-1]), ca.vec(final[-1]))]
 
 
 @lru_cache(maxsize=16)
-def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False) -> _NLP:
+def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False,
+         pd: bool = True, limits: bool = False) -> _NLP:
     """The MX problem: node states and accelerations as variables, the interval map.
     ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle; ``path_J``:
-    with the rows of det J_gk along the path (``J_margin_path``)."""
+    with the rows of det J_gk along the path (``J_margin_path``); ``pd``: with the PD base-rate
+    estimate's rows; ``limits``: with the joint-rate and torque rows. Rows that are not imposed
+    are left out, not given infinite bounds: their Hessian would still be paid (26 ms of 85 per
+    iteration on III-C for the PD rows)."""
     t = _transcription(structure)
     n = sum(structure)
     Y = ca.MX.sym("Y", 2 * n, N + 1)
     A = ca.MX.sym("A", n, N + 1)
     P = ca.MX.sym("P", t.interval.size1_in(3))
     first = N - final_intervals
-    y_next, cost, checks, pd_rate, _ = _intervals(t, Y, A, P, first)
+    y_next, cost, checks, pd_rate, _, limit_rows = _intervals(t, Y, A, P, first)
     columns, margin_points = _points(Y, checks, n, range(N), CHECK_FRACTIONS if dense else (0.5,))
     node = t.node if path_J else t.node_clear
     margins = node.map(len(columns), "serial")(ca.horzcat(*columns), P)
@@ -526,8 +607,11 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     dets = values[1:, :]
     window = ca.vertcat(values[0, :], dets**2, ca.horzcat(dets[:, :-1] * dets[:, 1:], ca.MX.zeros(dets.shape[0], 1)))
     capture, orientation = t.capture(Y[:, -1], P)
-    parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture,
-             "pd_rate": ca.vec(pd_rate)}
+    parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
+    if pd:
+        parts["pd_rate"] = ca.vec(pd_rate)
+    if limits:
+        parts["limits"] = ca.vec(limit_rows)
     rows, start = {}, 0
     for name, part in parts.items():
         rows[name] = (start, start + part.numel())
@@ -587,6 +671,7 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         "S_task_scale": [1.0 / S_bh0**2],
         "w_energy": [1.0 if options.objective == "energy" else 0.0], "w_kinetic": [1.0 if options.objective == "kinetic" else 0.0],
         "w_jerk": [options.jerk_weight], "kp": [scenario.control.kp], "pd_bound": [ESTIMATE_SHARE * (_pd_bound(scenario, options) or 1.0)],
+        "rate_scale": 1.0 / scenario.robot.rate_limits(), "torque_scale": 1.0 / scenario.robot.torque_limits(),
         "scale": [1.0 / max(reference, 1e-12)],
         "target": [obj.grapple[a][j] for a in range(k) for j in range(2)],
         "target_v": [obj.grapple_velocity(a)[j] for a in range(k) for j in range(2)],
@@ -609,6 +694,18 @@ def _tightened(P: np.ndarray, structure, ratio: float) -> np.ndarray:
     over the simulated base rate, < 1): on III-C plans simulated at 2.5 to 3.8 times the bound."""
     P = P.copy()
     _unpack(P, structure)["pd_bound"][:] *= TIGHTEN * ratio
+    return P
+
+
+def _limits_tightened(P: np.ndarray, robot, plan: Plan, tau: np.ndarray) -> np.ndarray:
+    """The parameters with the bound of each joint the verified plan takes over its rate or
+    torque limit (between the NLP's stage points) lowered by that overshoot and LIMIT_MARGIN."""
+    P = P.copy()
+    parts = _unpack(P, robot.structure)  # views into P
+    for name, limits, values in (("rate_scale", robot.rate_limits(), plan.qdot[:, kin.BASE_DOF:]),
+                                 ("torque_scale", robot.torque_limits(), tau)):
+        shares = joint_shares(limits, values)
+        parts[name] *= np.where(shares > 1.0, shares * (1.0 + LIMIT_MARGIN), 1.0)
     return P
 
 
@@ -688,11 +785,15 @@ def warm_knots(plan: Plan, times: np.ndarray) -> np.ndarray:
 
 
 def optimize(scenario: Scenario, backend: Backend | None = None, options: OptimalOptions = OptimalOptions(),
-             warm_start: Plan | None = None, warm_label: str = "none", progress=None) -> OptimalResult:
+             warm_start: Plan | OptimalResult | Optimum | None = None, warm_label: str = "none", progress=None) -> OptimalResult:
     """Minimum-energy reactionless capture for ``scenario`` (its start, object and capture time).
 
     ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C) to seed the solver;
-    otherwise ``cold_start``. ``progress(iteration)`` is called when IPOPT returns.
+    or the OptimalResult (or its ``optimum``) of a neighbouring case (same robot shape and
+    intervals, e.g. the previous case of a trade study), whose nodes start IPOPT with a small
+    barrier a few iterations from this case's optimum (14 against 153 from strategy C, spin
+    0.02 to 0.021 rad/s); otherwise ``cold_start``. ``progress(iteration)`` is called when
+    IPOPT returns.
     """
     setup_started = time.perf_counter()
     if scenario.object is None:
@@ -716,11 +817,22 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     dependent = int(np.argmax(np.abs(Htilde0)))
     mask_t = mask_of("task", structure, _independent(structure), "optimal")
     S_bh0 = float(symbolic["singularity"](q0, mask_t, np.zeros(n), p)[1])
-    reference = plan_energy(backend, p, warm_start) if warm_start is not None and warm_start.ok else 0.01
+    if isinstance(warm_start, OptimalResult):
+        warm_start = warm_start.optimum
+    from_optimum = isinstance(warm_start, Optimum)
+    if from_optimum:
+        if warm_start.intervals != N or warm_start.phi.shape[1] != n:
+            raise ScenarioError("warm_start", f"an optimum of {warm_start.intervals} intervals and {warm_start.phi.shape[1]} joints "
+                                              f"cannot start a problem of {N} intervals and {n} joints")
+        reference = warm_start.energy
+        guess = np.stack([warm_start.phi, warm_start.phi_dot, warm_start.phi_ddot], axis=1)
+    else:
+        reference = plan_energy(backend, p, warm_start) if warm_start is not None and warm_start.ok else 0.01
     P = _parameters(scenario, options, dependent, h, reference, Htilde0, S_bh0)
 
     times = h * np.arange(N + 1)
-    guess = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
+    if not from_optimum:
+        guess = warm_knots(warm_start, times) if warm_start is not None else cold_start(scenario, times)
     Y0 = np.vstack([guess[:, 0, :].T, guess[:, 1, :].T])
     A0 = guess[:, 2, :].T.copy()
     lbY, ubY = np.full_like(Y0, -np.inf), np.full_like(Y0, np.inf)
@@ -738,23 +850,29 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     # them, solve again from that solution with the margins at every quarter point, and then,
     # while it still does, with the violated clearances backed off (``_backed_off``). If it is
     # clear but turns the base too fast under PD in simulation, solve again with the estimate's
-    # bound lowered in proportion (``_tightened``)
+    # bound lowered in proportion (``_tightened``). A plan over a joint's rate or torque limit
+    # between the stage points is solved again with that joint's bound lowered by the overshoot
+    # (``_limits_tightened``)
     target = _pd_bound(scenario, options)
+    limited = bool(np.isfinite(scenario.robot.rate_limits()).any() or np.isfinite(scenario.robot.torque_limits()).any())
     rounds: list[_Round] = []
     dense = False
     for attempt in range(1 + REFINEMENTS):
-        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None)
+        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
-                              refine=attempt > 0, pd_rate=target is not None)
+                              refine=attempt > 0 or from_optimum)
         if solved.success:
             Y, A = _split(solved.x, n, N)
             plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
             c = clearances(plan, scenario, backend)
-            solved = replace(solved, plan=plan, clearances=c,
+            tau = plan_torques(backend, p, plan) if plan.ok else None
+            uses = limit_uses(scenario.robot, plan.t, plan.qdot[:, kin.BASE_DOF:], tau) if plan.ok else ()
+            solved = replace(solved, plan=plan, clearances=c, limits=uses, tau=tau,
                              pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
+        log.info("optimal solve %d%s: %s", attempt + 1, " (margins at quarter points)" if dense else "", solved.summary())
         if not solved.success or not solved.plan.ok:
             break
         x0 = solved.x
@@ -762,6 +880,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             if dense:
                 P = _backed_off(P, structure, solved.clearances.contacts)
             dense = True
+        elif not solved.within_limits:
+            P = _limits_tightened(P, scenario.robot, solved.plan, solved.tau)
         elif target is not None and solved.pd_omega > target:
             P = _tightened(P, structure, target / solved.pd_omega)
         else:
@@ -769,14 +889,18 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     iterations = sum(r.iterations for r in rounds)
     if progress is not None:
         progress(iterations)
-    # the answer: the last clear plan that meets the PD target, else the clear one nearest to
-    # it, else the last verified (if colliding) plan; a refinement that fails leaves it standing
+    # the answer: the last clear plan within the limits that meets the PD target, else the clear
+    # one within the limits nearest to it, else the last clear one, else the last verified (if
+    # colliding) plan; a refinement that fails leaves it standing
     clear = [r for r in rounds if r.success and r.plan.ok and r.clearances.collision_free]
-    meets = [r for r in clear if target is None or r.pd_omega <= target]
+    within = [r for r in clear if r.within_limits]
+    meets = [r for r in within if target is None or r.pd_omega <= target]
     if meets:
         chosen = meets[-1]
+    elif within:
+        chosen = min(within, key=lambda r: r.pd_omega)
     elif clear:
-        chosen = min(clear, key=lambda r: r.pd_omega)
+        chosen = clear[-1]
     else:
         chosen = next((r for r in reversed(rounds) if r.success), rounds[-1])
     if chosen is rounds[-1]:
@@ -794,19 +918,21 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
                   cost=energy, iterations=iterations, solve_seconds=sum(r.seconds for r in rounds),
                   setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
-                  refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times))
+                  refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times, chosen.P))
     if not chosen.success:
         return OptimalResult(False, status, None, energy=float("nan"), **common)
     plan, c = chosen.plan, chosen.clearances
-    ok = plan.ok and c.collision_free
-    why = "" if ok else (f", but the re-planned path is {plan.status}" if not plan.ok else ", but the re-planned path collides")
+    ok = plan.ok and c.collision_free and chosen.within_limits
+    why = ("" if ok else f", but the re-planned path is {plan.status}" if not plan.ok
+           else ", but the re-planned path collides" if not c.collision_free
+           else ", but the re-planned path exceeds a limit: " + "; ".join(u.describe() for u in chosen.limits if u.exceeded))
     if ok and target is not None and not chosen.pd_omega <= target:
         why = f", but under PD the base turns at {chosen.pd_omega:.3g} rad/s (target {target:g})"
     final_rows = plan.segment == plan.segment.max()
     return OptimalResult(ok, status + why, plan, energy=plan_energy(backend, p, plan) if plan.ok else float("nan"),
                          min_S=float(plan.S.min()), min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),
                          min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum),
-                         pd_max_omega_base=chosen.pd_omega, **common)
+                         pd_max_omega_base=chosen.pd_omega, limits=chosen.limits, **common)
 
 
 @dataclass(frozen=True)
@@ -829,11 +955,27 @@ class _Round:
     clearances: object = None
     #: max |ω_b| of the plan simulated under PD (rad/s); nan when not simulated
     pd_omega: float = float("nan")
+    #: the verified plan's torques (M, n) and the shares of the joints' limits it uses
+    tau: np.ndarray | None = None
+    limits: tuple[LimitUse, ...] = ()
+
+    @property
+    def within_limits(self) -> bool:
+        return not any(use.exceeded for use in self.limits)
+
+    def summary(self) -> str:
+        """One line for the log: the solve, then what the verification found."""
+        out = f"{self.status}, {self.iterations} iterations in {self.seconds:.1f} s, cost {self.cost:.4g}"
+        if self.plan is not None:
+            out += f"; plan {self.plan.status}, {'collision-free' if self.clearances.collision_free else 'colliding'}"
+            out += "".join(f", {use.describe()}" for use in self.limits)
+            out += "" if math.isnan(self.pd_omega) else f", PD max |ω_b| {self.pd_omega:.3g} rad/s"
+        return out
 
 
-def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool, pd_rate: bool) -> _Round:
+def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool) -> _Round:
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy)
-    lbg, ubg = _bounds(nlp, options, hand_slack, pd_rate)
+    lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
         solution = solver(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
@@ -851,11 +993,11 @@ def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
     return x[: 2 * n * (N + 1)].reshape(N + 1, 2 * n), x[2 * n * (N + 1) :].reshape(N + 1, n)
 
 
-def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0, pd_rate: bool = True):
+def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0):
     """lbg, ubg: equalities at zero, margins from the options (a disabled one at -inf);
-    ``hand_slack``: m by which the hand's rows at capture may fall short (its back-off);
-    ``pd_rate``: the PD base-rate rows bounded (they are scaled by the bound: within ±1)."""
-    size = nlp.rows["pd_rate"][1]
+    ``hand_slack``: m by which the hand's rows at capture may fall short (its back-off); the PD
+    base-rate rows and the limits' rows within ±1 (they are scaled by their bounds)."""
+    size = max(b for _, b in nlp.rows.values())
     lbg, ubg = np.zeros(size), np.zeros(size)
     a, b = nlp.rows["margins"]
     names = np.array(nlp.node_names)
@@ -871,8 +1013,10 @@ def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0, pd_rate
     last[names == HAND_CLEARANCE] = -hand_slack
     a, b = nlp.rows["window"]
     lbg[a:b], ubg[a:b] = _window_lower(nlp, options), np.inf
-    a, b = nlp.rows["pd_rate"]
-    lbg[a:b], ubg[a:b] = (-1.0, 1.0) if pd_rate else (-np.inf, np.inf)
+    for part in ("pd_rate", "limits"):
+        if part in nlp.rows:
+            a, b = nlp.rows[part]
+            lbg[a:b], ubg[a:b] = -1.0, 1.0
     return lbg, ubg
 
 
@@ -897,7 +1041,7 @@ def _window_lower(nlp: _NLP, options: OptimalOptions) -> np.ndarray:
                      for kind, _ in _window_rows(nlp)])
 
 
-def _binding(nlp: _NLP, g, lbg, ubg, times) -> tuple[Violation, ...]:
+def _binding(nlp: _NLP, g, lbg, ubg, times, P: np.ndarray) -> tuple[Violation, ...]:
     """The constraint groups violated at the last iterate, worst first (for an infeasible result)."""
     t = _transcription(nlp.structure)
     n = sum(nlp.structure)
@@ -908,10 +1052,24 @@ def _binding(nlp: _NLP, g, lbg, ubg, times) -> tuple[Violation, ...]:
     named += [(t.window_names[max(kind, 0)], h * nlp.window_points[point]) for kind, point in _window_rows(nlp)]
     half = (nlp.rows["capture"][1] - nlp.rows["capture"][0]) // 2
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
-    named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
+    if "pd_rate" in nlp.rows:
+        named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
+    first = nlp.N - nlp.final_intervals
+    limit_rows = [(k, kind) for k in range(nlp.N) for kind in (t.interval_limits if k < first else t.final_limits)]
+    if "limits" in nlp.rows:
+        named += [(f"joint-{quantity} limit ({f'phi{joint + 1}' if joint >= 0 else 'the dependent joint'}, {QUANTITIES['joint ' + quantity]})",
+                   h * (k + s)) for k, (quantity, joint, s) in limit_rows]
+    # the limits' rows are shares of the limit: their excess in rad/s or N m
+    scales = _unpack(P, nlp.structure)
+    dependent = int(np.argmin(scales["mask"]))
+    unit = np.ones(len(named))
+    if "limits" in nlp.rows:
+        a = nlp.rows["limits"][0]
+        scale = np.array([scales[f"{quantity}_scale"][joint if joint >= 0 else dependent] for _, (quantity, joint, _) in limit_rows])
+        unit[a : a + len(limit_rows)] = 1.0 / np.where(scale > 0, scale, 1.0)  # a joint without a limit has rows of zeros
     merged: dict[str, Violation] = {}
     for row, (name, when) in enumerate(named):
-        worst = max(lbg[row] - g[row], g[row] - ubg[row])
+        worst = max(lbg[row] - g[row], g[row] - ubg[row]) * unit[row]
         if worst > 1e-6 and (name not in merged or worst > merged[name].worst):
             merged[name] = Violation(name, float(worst), "t = end" if name.startswith("capture") else f"t = {when:.1f} s")
     return tuple(sorted(merged.values(), key=lambda v: -v.worst))
@@ -994,11 +1152,20 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     """``rlplan optimize``: solve, verify, save; exit non-zero with the binding constraints on failure."""
     from pathlib import Path
 
-    from .results import save_plan
+    from .results import plan_metadata, save_plan
 
     backend = make_backend(scenario.robot.structure, args)
-    options = OptimalOptions(max_time=args.max_time, **({"intervals": args.intervals} if args.intervals else {}))
-    warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
+    if args.warm_start in ("none", "A", "B", "C"):
+        warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
+        options = OptimalOptions(max_time=args.max_time, **({"intervals": args.intervals} if args.intervals else {}))
+    else:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
+        source = Path(args.warm_start)
+        if not source.is_file():
+            raise ScenarioError("--warm-start", f"must be none, A, B, C or an optimal plan file; {source} is not a file")
+        warm = Optimum.from_dict(plan_metadata(source).get("optimal", {}).get("nodes", {}), f"--warm-start {source}")
+        if args.intervals and args.intervals != warm.intervals:
+            raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
+        options = OptimalOptions(max_time=args.max_time, intervals=warm.intervals)
     result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")
@@ -1006,7 +1173,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     save_plan(result.plan, out, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
-        "warm_start": result.warm_start, "intervals": result.intervals}})
+        "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict()}})
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out}")
     return 0

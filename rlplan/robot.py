@@ -48,12 +48,15 @@ class Link:
     mass : kg
     inertia : kg m^2, about the link's centre of mass, axis normal to the plane
     com : m, distance of the centre of mass from the link's joint along the link
+    max_rate : rad/s, the joint's rate limit (None: no limit); max_torque : N m, its torque limit
     """
 
     length: float
     mass: float
     inertia: float
     com: float
+    max_rate: float | None = None
+    max_torque: float | None = None
 
     def __post_init__(self) -> None:
         _positive(self.length, "length")
@@ -61,6 +64,9 @@ class Link:
         _positive(self.inertia, "inertia")
         com = _finite(self.com, "com")
         _require(0.0 <= com <= self.length, "com", f"must lie on the link, 0 <= com <= length={self.length}, got {com}")
+        for name in ("max_rate", "max_torque"):
+            if getattr(self, name) is not None:
+                _positive(getattr(self, name), name)
 
 
 @dataclass(frozen=True)
@@ -147,9 +153,26 @@ class Robot:
     def parameter_names(self) -> list[str]:
         return parameter_names(self.structure, BASE_PARAMETERS, MOUNT_PARAMETERS, LINK_PARAMETERS)
 
+    def rate_limits(self) -> np.ndarray:
+        """Each joint's rate limit (rad/s), inf where its link sets none."""
+        return _limits(self, "max_rate")
+
+    def torque_limits(self) -> np.ndarray:
+        """Each joint's torque limit (N m), inf where its link sets none."""
+        return _limits(self, "max_torque")
+
+    def joint_labels(self) -> tuple[str, ...]:
+        """Each joint as a person names it: "arm1 joint 2"."""
+        return tuple(f"{arm.name} joint {i + 1}" for arm in self.arms for i in range(len(arm.links)))
+
     def joint_slices(self) -> list[slice]:
         """Where each arm's joints sit in the joint vector phi."""
         return joint_slices(self.structure)
+
+
+def _limits(robot, name: str) -> np.ndarray:
+    values = [getattr(link, name) for arm in robot.arms for link in arm.links]
+    return np.array([math.inf if v is None else v for v in values], dtype=float)
 
 
 def parameter_names(structure: Iterable[int], base: tuple[str, ...], arm: tuple[str, ...], link: tuple[str, ...]) -> list[str]:

@@ -192,10 +192,12 @@ def _robot(table, path="robot", folder: Path | None = None) -> Robot | SpatialRo
         links = []
         for i, link_table in enumerate(at["links"]):
             lp = f"{ap}.links[{i}]"
-            lt = _check_keys(link_table, lp, {"length", "mass", "inertia", "com"}, {"length", "mass", "inertia"})
+            lt = _check_keys(link_table, lp, {"length", "mass", "inertia", "com", "max_rate", "max_torque"}, {"length", "mass", "inertia"})
             length = _number(lt["length"], f"{lp}.length")
             com = _number(lt["com"], f"{lp}.com") if "com" in lt else length / 2
-            links.append(_wrapped(lambda: Link(length, _number(lt["mass"], f"{lp}.mass"), _number(lt["inertia"], f"{lp}.inertia"), com), lp))
+            limits = {name: _number(lt[name], f"{lp}.{name}") for name in ("max_rate", "max_torque") if name in lt}
+            links.append(_wrapped(lambda: Link(length, _number(lt["mass"], f"{lp}.mass"), _number(lt["inertia"], f"{lp}.inertia"), com,
+                                               **limits), lp))
         name = _string(at.get("name", f"arm{a + 1}"), f"{ap}.name")
         arms.append(_wrapped(lambda: Arm(name, _vector(at["mount"], f"{ap}.mount", 2), _angle(at, "mount_angle", ap, math.pi / 2), tuple(links)), ap))
     return _wrapped(lambda: Robot(base, tuple(arms)), path)

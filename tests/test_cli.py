@@ -428,6 +428,17 @@ def test_optimize_runs_and_a_failed_solve_exits_4_naming_the_binding_constraints
     assert not out.exists()
 
 
+def test_optimize_refuses_a_warm_start_file_without_an_optimum(env, work):
+    """--warm-start takes a neighbouring case's optimal plan file; a plain plan has no nodes."""
+    plain = work / "III-B-plan.npz"
+    assert_ok(rlplan(env, "plan", "paper:III-B", "--out", plain))
+    line = failure_line(rlplan(env, "optimize", "paper:III-C", "--warm-start", plain, "--out", work / "o.npz"), 2)
+    assert "--warm-start" in line and "no optimum's nodes" in line
+    line = failure_line(rlplan(env, "optimize", "paper:III-C", "--warm-start", work / "missing.npz"), 2)
+    assert "--warm-start" in line and "not a file" in line
+    assert not (work / "o.npz").exists()
+
+
 @pytest.fixture
 def blocker(work):
     """A regular file where an output folder would have to be."""

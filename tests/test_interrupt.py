@@ -13,11 +13,25 @@ import time
 import pytest
 
 
-def _interrupt(args, tmp_path, cache_dir, after: float):
+def _foreground() -> None:
+    """In the child before exec: SIGINT at its default, as for a command run from a terminal.
+    A shell starts background jobs with SIGINT ignored and Python keeps it ignored, so a suite
+    run with ``&`` would otherwise test nothing but that convention."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _interrupt(args, tmp_path, cache_dir, after: float, busy: str | None = None):
+    """Run the command and send it SIGINT ``after`` s, counted from when the file ``busy``
+    (relative to tmp_path) appears if given: the command is then surely mid-run, however
+    fast the machine (a whole ``reproduce`` can take under 6 s with a warm cache)."""
     env = {**os.environ, "RLPLAN_CACHE_DIR": str(cache_dir), "MPLBACKEND": "Agg"}
     process = subprocess.Popen([sys.executable, "-m", "rlplan.cli", *args], cwd=tmp_path, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_foreground)
+    deadline = time.monotonic() + 120
+    while busy is not None and not (tmp_path / busy).exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
     time.sleep(after)
+    assert process.poll() is None, "the command ended before it could be interrupted"
     process.send_signal(signal.SIGINT)
     out, err = process.communicate(timeout=120)
     return process.returncode, out, err
@@ -27,12 +41,12 @@ def _leftovers(folder):
     return [p for p in folder.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
 
 
-@pytest.mark.parametrize("command, after", [
-    (["reproduce", "--out", "out"], 6.0),
-    (["optimize", "paper:III-C", "--out", "out/optimal.npz", "--max-time", "60"], 8.0),
+@pytest.mark.parametrize("command, after, busy", [
+    (["reproduce", "--out", "out"], 0.2, "out/III-B-plan.npz"),  # then four cases and the figures remain
+    (["optimize", "paper:III-C", "--out", "out/optimal.npz", "--max-time", "60"], 8.0, None),
 ])
-def test_ctrl_c_stops_cleanly_without_partial_files(command, after, tmp_path, cache_dir, paper_backend):
-    code, out, err = _interrupt(command, tmp_path, cache_dir, after)
+def test_ctrl_c_stops_cleanly_without_partial_files(command, after, busy, tmp_path, cache_dir, paper_backend):
+    code, out, err = _interrupt(command, tmp_path, cache_dir, after, busy)
     assert code == 130, (code, err[-2000:])
     assert "interrupted" in err and "Traceback" not in err
     out_dir = tmp_path / "out"
@@ -49,7 +63,8 @@ def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path, cache_dir, pa
     (tmp_path / "tiny.toml").write_text(TINY)
     env = {**os.environ, "RLPLAN_CACHE_DIR": str(cache_dir), "MPLBACKEND": "Agg"}
     command = [sys.executable, "-m", "rlplan.cli", "sweep", "tiny.toml", "--workers", "1", "--out", "out"]
-    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_foreground)
     results = tmp_path / "out" / "results.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (results.exists() and results.read_text().count("\n") >= 3):

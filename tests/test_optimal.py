@@ -126,6 +126,41 @@ def test_the_verified_plan_is_the_nlps_own_path(iii_c_optimum):
     assert np.abs(result.phi_ddot[0]).max() == 0.0 and np.abs(plan.qddot[0]).max() < 1e-12
 
 
+def test_a_neighbouring_case_starts_from_the_optimum_and_converges_in_a_few_iterations(iii_c_optimum, paper_backend):
+    """A trade study's next case (the object spinning 5 % faster) warm-started from III-C's
+    optimum: it is solved, verified and PD-tracked like any other, in a fraction of the
+    iterations the start from strategy C took (14 against 153 when measured)."""
+    scenario, _, result = iii_c_optimum
+    faster = load_scenario("paper:III-C", overrides=("object.spin_rate=0.021",))
+    near = optimize(faster, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=result, warm_label="III-C")
+    assert near.success and near.warm_start == "III-C", near.describe()
+    assert near.iterations < result.iterations / 4
+    for arm in range(2):  # the faster object's grapple velocity, not III-C's
+        np.testing.assert_allclose(near.plan.xdot_h[-1, 3 * arm : 3 * arm + 2], faster.object.grapple_velocity(arm), atol=1e-8)
+    assert not np.allclose(faster.object.grapple_velocity(0), scenario.object.grapple_velocity(0))
+    assert near.pd_max_omega_base <= 1e-5
+    with pytest.raises(ScenarioError) as info:
+        optimize(faster, paper_backend, OptimalOptions(intervals=8), warm_start=result)
+    assert info.value.field == "warm_start" and "12 intervals" in str(info.value)
+
+
+def test_an_optimum_round_trips_through_its_file_form(iii_c_optimum):
+    """``rlplan optimize`` saves the nodes with the plan, for ``--warm-start FILE``."""
+    import json
+
+    from rlplan.optimal import Optimum
+
+    _, _, result = iii_c_optimum
+    data = json.loads(json.dumps(result.optimum.as_dict()))
+    back = Optimum.from_dict(data, "here")
+    for name in ("phi", "phi_dot", "phi_ddot"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(result, name))
+    assert back.energy == result.energy and back.intervals == result.intervals == 12
+    with pytest.raises(ScenarioError) as info:
+        Optimum.from_dict({**data, "phi_dot": data["phi_dot"][:-1]}, "here")
+    assert info.value.field == "here" and "malformed" in str(info.value)
+
+
 def test_the_pd_estimate_uses_the_base_rate_per_joint_rate():
     """The transcription's reaction row times any joint rates is minus the base's angular rate
     that zero momentum gives (H_b v_b + H_bm φ̇ = 0), rates that are not reactionless included."""
