@@ -1010,7 +1010,25 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
                             success=bool(result.success), status=result.status, iterations=int(result.iterations),
                             solve_seconds=float(result.solve_seconds), setup_seconds=float(result.setup_seconds),
                             energy=float(result.energy), intervals=intervals, time_limit_s=limit))
+            if label == "warm C" and result.success:  # a trade study's next case, from this optimum
+                rows.append(_neighbour_row(scenario_name, compiled, result, intervals, limit))
     return {"status": "ok", "rows": rows}
+
+
+def _neighbour_row(scenario_name: str, compiled: Backend, previous, intervals: int, limit: float) -> dict:
+    """The case next to ``previous`` (the object spinning 5 % faster) started from its optimum:
+    the wall time includes the refinement solver's SX expansion, once per process and shape."""
+    from rlplan import optimal
+
+    spin = 1.05 * load_scenario(scenario_name).object.spin_rate
+    scenario = load_scenario(scenario_name, overrides=(f"object.spin_rate={spin!r}",))
+    t0 = time.perf_counter()
+    result = optimal.optimize(scenario, compiled, optimal.OptimalOptions(intervals=intervals, max_time=limit),
+                              warm_start=previous, warm_label="neighbour")
+    return row("optimal", f"optimize III-C at {spin:g} rad/s, {intervals} intervals, from the neighbour's optimum", compiled.kind,
+               [time.perf_counter() - t0], None, success=bool(result.success), status=result.status,
+               iterations=int(result.iterations), solve_seconds=float(result.solve_seconds),
+               setup_seconds=float(result.setup_seconds), energy=float(result.energy), intervals=intervals, time_limit_s=limit)
 
 
 def _op_counts(f: ca.Function) -> dict:
