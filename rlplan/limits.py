@@ -3,7 +3,6 @@ the scenario), and how much of it a motion uses."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +33,11 @@ class LimitUse:
     @property
     def exceeded(self) -> bool:
         return self.share > 1.0
+
+    @property
+    def key(self) -> str:
+        """The quantity as a field name: "joint_rate", "joint_torque"."""
+        return self.quantity.replace(" ", "_")
 
     def describe(self) -> str:
         unit = QUANTITIES[self.quantity]
@@ -76,13 +80,14 @@ def plan_torques(backend, p: np.ndarray, plan) -> np.ndarray:
     return map_columns(backend, "inverse_dynamics", plan.q.T, plan.qdot.T, plan.qddot[:, BASE_DOF:].T, p)[0].T
 
 
+def has_limits(robot) -> bool:
+    """Whether any of the robot's links sets a rate or torque limit."""
+    return bool(np.isfinite(robot.rate_limits()).any() or np.isfinite(robot.torque_limits()).any())
+
+
 def plan_limit_uses(backend, robot, plan) -> tuple[LimitUse, ...]:
-    """The shares of the robot's limits a plan uses: its rates, and the torques its motion asks for."""
-    if not (np.isfinite(robot.rate_limits()).any() or np.isfinite(robot.torque_limits()).any()):
+    """The shares of the robot's limits a plan uses: its rates, and the torques its motion asks
+    for (the inverse dynamics run only when the robot has a limit)."""
+    if not has_limits(robot):
         return ()
     return limit_uses(robot, plan.t, plan.qdot[:, BASE_DOF:], plan_torques(backend, robot.parameters(), plan))
-
-
-def share_or_nan(uses: tuple[LimitUse, ...], quantity: str) -> float:
-    """The share of ``quantity``'s limit among ``uses``, nan when that limit is not set."""
-    return next((use.share for use in uses if use.quantity == quantity), math.nan)

@@ -89,7 +89,7 @@ from .collision import clearances
 from .coordinates import coordinate_names, mask_of
 from .errors import ScenarioError
 from .ik import arm_ik
-from .limits import QUANTITIES, LimitUse, joint_shares, limit_uses, plan_torques
+from .limits import QUANTITIES, LimitUse, has_limits, joint_shares, plan_limit_uses, plan_torques
 from .model import base_rates, partitioned_rates
 from .plan import Plan
 from .planner import SegmentSpec, plan_segments
@@ -854,7 +854,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     # between the stage points is solved again with that joint's bound lowered by the overshoot
     # (``_limits_tightened``)
     target = _pd_bound(scenario, options)
-    limited = bool(np.isfinite(scenario.robot.rate_limits()).any() or np.isfinite(scenario.robot.torque_limits()).any())
+    limited = has_limits(scenario.robot)
     rounds: list[_Round] = []
     dense = False
     for attempt in range(1 + REFINEMENTS):
@@ -867,9 +867,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             Y, A = _split(solved.x, n, N)
             plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
             c = clearances(plan, scenario, backend)
-            tau = plan_torques(backend, p, plan) if plan.ok else None
-            uses = limit_uses(scenario.robot, plan.t, plan.qdot[:, kin.BASE_DOF:], tau) if plan.ok else ()
-            solved = replace(solved, plan=plan, clearances=c, limits=uses, tau=tau,
+            uses = plan_limit_uses(backend, scenario.robot, plan) if plan.ok else ()
+            solved = replace(solved, plan=plan, clearances=c, limits=uses,
                              pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
         log.info("optimal solve %d%s: %s", attempt + 1, " (margins at quarter points)" if dense else "", solved.summary())
@@ -881,7 +880,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                 P = _backed_off(P, structure, solved.clearances.contacts)
             dense = True
         elif not solved.within_limits:
-            P = _limits_tightened(P, scenario.robot, solved.plan, solved.tau)
+            P = _limits_tightened(P, scenario.robot, solved.plan, plan_torques(backend, p, solved.plan))
         elif target is not None and solved.pd_omega > target:
             P = _tightened(P, structure, target / solved.pd_omega)
         else:
@@ -955,8 +954,7 @@ class _Round:
     clearances: object = None
     #: max |ω_b| of the plan simulated under PD (rad/s); nan when not simulated
     pd_omega: float = float("nan")
-    #: the verified plan's torques (M, n) and the shares of the joints' limits it uses
-    tau: np.ndarray | None = None
+    #: the shares of the joints' limits the verified plan uses
     limits: tuple[LimitUse, ...] = ()
 
     @property
@@ -1054,19 +1052,17 @@ def _binding(nlp: _NLP, g, lbg, ubg, times, P: np.ndarray) -> tuple[Violation, .
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
     if "pd_rate" in nlp.rows:
         named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
-    first = nlp.N - nlp.final_intervals
-    limit_rows = [(k, kind) for k in range(nlp.N) for kind in (t.interval_limits if k < first else t.final_limits)]
+    unit = np.ones(nlp.rows["limits"][1] if "limits" in nlp.rows else len(named))
     if "limits" in nlp.rows:
+        first = nlp.N - nlp.final_intervals
+        rows = [(k, kind) for k in range(nlp.N) for kind in (t.interval_limits if k < first else t.final_limits)]
         named += [(f"joint-{quantity} limit ({f'phi{joint + 1}' if joint >= 0 else 'the dependent joint'}, {QUANTITIES['joint ' + quantity]})",
-                   h * (k + s)) for k, (quantity, joint, s) in limit_rows]
-    # the limits' rows are shares of the limit: their excess in rad/s or N m
-    scales = _unpack(P, nlp.structure)
-    dependent = int(np.argmin(scales["mask"]))
-    unit = np.ones(len(named))
-    if "limits" in nlp.rows:
-        a = nlp.rows["limits"][0]
-        scale = np.array([scales[f"{quantity}_scale"][joint if joint >= 0 else dependent] for _, (quantity, joint, _) in limit_rows])
-        unit[a : a + len(limit_rows)] = 1.0 / np.where(scale > 0, scale, 1.0)  # a joint without a limit has rows of zeros
+                   h * (k + s)) for k, (quantity, joint, s) in rows]
+        # the limits' rows are shares of the limit: their excess in rad/s or N m
+        scales = _unpack(P, nlp.structure)
+        dependent = int(np.argmin(scales["mask"]))
+        scale = np.array([scales[f"{quantity}_scale"][joint if joint >= 0 else dependent] for _, (quantity, joint, _) in rows])
+        unit[nlp.rows["limits"][0] :] = 1.0 / np.where(scale > 0, scale, 1.0)  # a joint without a limit has rows of zeros
     merged: dict[str, Violation] = {}
     for row, (name, when) in enumerate(named):
         worst = max(lbg[row] - g[row], g[row] - ubg[row]) * unit[row]

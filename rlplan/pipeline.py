@@ -98,7 +98,7 @@ def summary(run: CaseRun) -> dict:
         "min_clearance_m": float(c.minimum),
         "collision_free": bool(c.collision_free),
         "contacts": [f"{x.what} {x.start:.1f}-{x.end:.1f} s" for x in c.contacts[:3]],
-        **{f"plan_{use.quantity.replace(' ', '_')}_limit_share": use.share
+        **{f"plan_{use.key}_limit_share": use.share
            for use in limit_uses(run.scenario.robot, plan.t, plan.qdot[:, BASE_DOF:], None)},
         "plan_seconds": run.plan_seconds,
         "backend": plan.backend,
@@ -112,7 +112,7 @@ def summary(run: CaseRun) -> dict:
             "sim_momentum_change": max(m.momentum_change),
             "sim_ee_position_error_m": max(m.ee_position_error),
             "sim_peak_torque_Nm": max(m.peak_torque),
-            **{f"sim_{use.quantity.replace(' ', '_')}_limit_share": use.share
+            **{f"sim_{use.key}_limit_share": use.share
                for use in limit_uses(run.scenario.robot, sim.t, sim.v[:, BASE_DOF:], sim.tau)},
             "sim_seconds": run.sim_seconds,
         })
