@@ -1017,7 +1017,8 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
 
 def _neighbour_row(scenario_name: str, compiled: Backend, previous, intervals: int, limit: float) -> dict:
     """The case next to ``previous`` (the object spinning 5 % faster) started from its optimum:
-    the wall time includes the refinement solver's SX expansion, once per process and shape."""
+    the wall time includes making the refinement solver (under a second: it shares the first
+    solver's derivative functions)."""
     from rlplan import optimal
 
     spin = 1.05 * load_scenario(scenario_name).object.spin_rate

@@ -33,6 +33,7 @@ from .optimal import _interrupts_recorded, _is_number, check_integer, check_non_
 from .plan import Plan, norms
 from .profiles import Quintic
 from .scenario import SpatialScenario
+from .solver import ipopt
 from .tumbling import Tumbling, rotation, tumble
 
 #: the hand's last stretch (m) that may approach the object: it grasps it
@@ -231,11 +232,11 @@ def grasp_configuration(scenario: SpatialScenario, t: float | None = None) -> np
         alignment.append(ca.trace(R_goal.T @ R))
     phi0 = scenario.q0[kin.BASE_CONFIGURATION_DOF :]
     quiet = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-12}}
-    nearest = ca.nlpsol("grasp_fit", "ipopt", {"x": phi, "f": ca.sumsqr(pose - goal) + 1e-4 * ca.sumsqr(phi - phi0)}, quiet)
+    nearest = ipopt("grasp_fit", {"x": phi, "f": ca.sumsqr(pose - goal) + 1e-4 * ca.sumsqr(phi - phi0)}, quiet)
     fit = np.asarray(nearest(x0=phi0)["x"]).ravel()
     fit = phi0 + np.remainder(fit - phi0 + np.pi, 2 * np.pi) - np.pi
     k = len(alignment)
-    exact = ca.nlpsol("grasp_pose", "ipopt", {"x": phi, "f": ca.sumsqr(phi - fit), "g": ca.vertcat(*rows, *alignment)}, quiet)
+    exact = ipopt("grasp_pose", {"x": phi, "f": ca.sumsqr(phi - fit), "g": ca.vertcat(*rows, *alignment)}, quiet)
     solution = exact(x0=fit, lbg=np.concatenate([np.zeros(6 * k), np.ones(k)]), ubg=np.concatenate([np.zeros(6 * k), np.full(k, np.inf)]))
     if not exact.stats()["success"]:
         raise ScenarioError("object.grapple", f"no joint angles put every hand on its grapple frame at t = {t:g} s "
@@ -553,7 +554,7 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     lbg[a:b], ubg[a:b] = 1.0, np.inf  # within a quarter turn: the orientation rows also vanish at a half turn
 
     scale = max(float(ca.Function("cost", [x], [cost])(x0)), 1e-3 * float(np.sum((goal - phi0) ** 2)) / T**3)
-    solver = ca.nlpsol("rlplan_capture", "ipopt", {"x": x, "f": cost / scale, "g": g}, {
+    solver = ipopt("rlplan_capture", {"x": x, "f": cost / scale, "g": g}, {
         "print_time": False, "expand": True, "ipopt": {
             "print_level": 5 if options.verbose else 0, "max_wall_time": float(options.max_time), "tol": options.tolerance,
             "max_iter": 3000, "linear_solver": "mumps", "sb": "yes"}})

@@ -361,7 +361,7 @@ def cmd_sweep(args) -> int:
     """Run a capture-envelope sweep (resuming a previous run in --out); print a line per strategy."""
     from .sweep import dask_executor, envelope_figure, figure_axes, load_sweep, run_sweep, strategy_summary
 
-    sweep = load_sweep(args.sweep, strategies=args.strategies, backend=args.backend)
+    sweep = load_sweep(args.sweep, strategies=args.strategies, backend=args.backend, chain=args.chain)
     out = Path(args.out) if args.out else Path("results") / sweep.label
     if args.workers < 1:
         raise ScenarioError("--workers", f"must be at least 1, got {args.workers}")
@@ -425,6 +425,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-start", default="C", metavar="{none,A,B,C,FILE}",
                    help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
+    p.add_argument("--mu-init", type=float, default=0.1,
+                   help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; on III-C 0.01 "
+                        "takes about half the iterations, but in one neighbouring case found a worse optimum)")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
     p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")
@@ -442,6 +445,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     p.add_argument("--out", help="output folder (default: results/<sweep name>); a rerun resumes there")
     p.add_argument("--strategies", nargs="+", metavar="NAME", help="instead of the file's: baseline, A, B, C, optimal")
+    p.add_argument("--chain", metavar="FIELD", help="instead of the file's: the axis along which optimal cases start from "
+                                                    "their neighbour's optimum, or none")
     p.set_defaults(run=cmd_sweep)
     p = sub.add_parser("figures", parents=[common], help="write all of the paper's figures")
     p.add_argument("--out", default="figures", help="output folder (default: figures)")

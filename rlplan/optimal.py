@@ -96,6 +96,7 @@ from .planner import SegmentSpec, plan_segments
 from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
 from .scenario import Scenario
+from .solver import ipopt
 
 log = logging.getLogger("rlplan")
 
@@ -159,7 +160,10 @@ class OptimalOptions:
     weighted by ``orientation_weight``; mu_strategy : IPOPT's barrier rule, "monotone" or
     "adaptive" (with the probing oracle: on III-C from strategy C 63 iterations instead of 177
     to the same optimum, but in the III-C sweep it failed at 0.04 rad/s, 90 s, where the
-    monotone rule converges); max_time : per solve, IPOPT's
+    monotone rule converges); mu_init : IPOPT's first barrier parameter for a solve from a
+    strategy's plan or from cold (a solve from a neighbour's optimum, and every re-solve, starts
+    at 1e-6; 0.01 took about half the iterations to the same optimum on III-C from C and cold,
+    but from C at 0.035 rad/s 421 against 154 to a worse one, so 0.1 stays); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -176,6 +180,7 @@ class OptimalOptions:
     orientation: dict = field(default_factory=dict)
     orientation_weight: float = 1.0
     mu_strategy: str = "monotone"
+    mu_init: float = 0.1
     max_time: float = 60.0
     tolerance: float = 1e-8
     verbose: bool = False
@@ -192,6 +197,8 @@ class OptimalOptions:
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
         if self.pd_base_rate is not None and not (_is_number(self.pd_base_rate) and self.pd_base_rate > 0):
             raise ScenarioError("optimal.pd_base_rate", f"must be a positive number (rad/s) or None, got {self.pd_base_rate!r}")
+        if not (_is_number(self.mu_init) and self.mu_init > 0):
+            raise ScenarioError("optimal.mu_init", f"must be a positive number, got {self.mu_init!r}")
         check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight",
                                              "max_time", "tolerance"))
         if not isinstance(self.orientation, dict):
@@ -621,20 +628,39 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names)
 
 
+#: MUMPS without its own row and column scaling (IPOPT scales the problem): the same iterates on
+#: III-C (92 iterations from C at mu_init 0.01, the same optimum) with IPOPT's own time per
+#: iteration 15.6-16.8 ms instead of 23.8-25.6 ms, the whole solve 10 % faster (2026-12-16)
+MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
+#: the derivative functions CasADi generates when it makes a solver, and the options that hand them to another
+DERIVATIVES = {"nlp_grad_f": "grad_f", "nlp_jac_g": "jac_g", "nlp_hess_l": "hess_lag"}
+
+
+@lru_cache(maxsize=16)
+def _derivatives(nlp: _NLP) -> dict[str, ca.Function]:
+    """The gradient, constraint Jacobian and Lagrangian Hessian of the NLP expanded to SX, made
+    once per NLP: generating them is what takes the 9-14 s of making a solver on III-C; a
+    solver given them is made in 0.8 s. So the solvers of one NLP with different options (the
+    first solve, its refinements, a start from a neighbour's optimum) share them."""
+    solver = ipopt("rlplan_derivatives", nlp.problem, {"print_time": False, "expand": True})
+    return {option: solver.get_function(name) for name, option in DERIVATIVES.items()}
+
+
 @lru_cache(maxsize=16)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
-            mu_strategy: str = "monotone") -> ca.Function:
+            mu_strategy: str = "monotone", mu_init: float = 0.1) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
-    the expansion. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
+    making it, and given ``_derivatives`` so that a solver of the same NLP with other options
+    is made in under a second. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
     oracle (see OptimalOptions). A refinement starts from a solution, so its barrier starts small
     and stays monotone: IPOPT's default of 0.1, or the adaptive rule, would push the iterate off
     the optimum it is to correct."""
-    barrier = ({"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine
-               else {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {})
-    return ca.nlpsol("rlplan_nlp", "ipopt", nlp.problem, {"print_time": False, "expand": True, "ipopt": {
+    adaptive = {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {}
+    barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive}
+    return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp), "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
-        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **barrier}})
+        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier}})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -791,7 +817,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C) to seed the solver;
     or the OptimalResult (or its ``optimum``) of a neighbouring case (same robot shape and
     intervals, e.g. the previous case of a trade study), whose nodes start IPOPT with a small
-    barrier a few iterations from this case's optimum (14 against 153 from strategy C, spin
+    barrier a few iterations from this case's optimum (14 against 153-181 from strategy C, spin
     0.02 to 0.021 rad/s); otherwise ``cold_start``. ``progress(iteration)`` is called when
     IPOPT returns.
     """
@@ -972,7 +998,8 @@ class _Round:
 
 
 def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool) -> _Round:
-    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy)
+    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
+                     float(options.mu_init))
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
@@ -1153,7 +1180,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     backend = make_backend(scenario.robot.structure, args)
     if args.warm_start in ("none", "A", "B", "C"):
         warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-        options = OptimalOptions(max_time=args.max_time, **({"intervals": args.intervals} if args.intervals else {}))
+        options = OptimalOptions(max_time=args.max_time, mu_init=args.mu_init, **({"intervals": args.intervals} if args.intervals else {}))
     else:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():

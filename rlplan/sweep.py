@@ -7,6 +7,7 @@ A sweep is a TOML file with one ``[sweep]`` table::
     strategies = ["baseline", "A", "B", "optimal"]
     simulate = false                            # true: track each plan under the scenario's control
     seed = 0                                    # for random axes
+    chain = "object.spin_rate"                  # optional: "optimal" cases start from their neighbour's optimum
     [[sweep.axes]]
     field = "object.spin_rate"                  # any path --set accepts ...
     grid = { start = 0.0, stop = 0.04, num = 5 }
@@ -21,6 +22,16 @@ The cases are the cartesian product of the axes times the strategies:
   capture targets of the case's spin rate (``strategy_scenario``, which
   ``optimal.strategy_plan`` plans);
 - "optimal": ``optimal.optimize`` with 12 intervals, warm-started from strategy C.
+
+With ``chain = "<axis field>"`` the "optimal" cases are solved along that axis in order of its
+values, the other axes held. Each chain's middle case (the lower of two) starts warm from
+strategy C; from it the chain runs outward both ways, each case from the optimum of its inner
+neighbour (``optimize(..., warm_start=previous)``), or from C again if that solve fails (the
+result with a plan wins; from C when both have one). The optima are kept in
+``optima/<key>.json`` beside the results, so a resumed chain goes on from where it stopped; a
+chained case's key holds its predecessor's, since its result depends on it. On the shipped
+III-C grid (steps of 0.01 rad/s) chaining lowered the median case from 20.8 to 14.8 s and the
+energy in 11 of 25 cases, but raised it in 7 and took as long in all: it is not the default.
 
 ``capture_time`` scales every segment's duration and via-point times proportionally, the
 base scenario's and the strategies' alike, so every plan captures at that instant. Velocities
@@ -50,7 +61,7 @@ import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -77,8 +88,8 @@ CAPTURE_TIME = "capture_time"
 OPTIMAL_INTERVALS = 12
 RESULT_COLUMNS = ("strategy", "success", "status", "stop_reason", "stop_time_s", "energy", "min_S", "min_clearance_m",
                   "collision_free", "max_omega_base", "runtime_s", "key")
-RESULTS_NAME, TABLE_NAME = "results.csv", "table.csv"
-SWEEP_KEYS = {"base", "strategies", "simulate", "seed", "axes"}
+RESULTS_NAME, TABLE_NAME, OPTIMA_NAME = "results.csv", "table.csv", "optima"
+SWEEP_KEYS = {"base", "strategies", "simulate", "seed", "axes", "chain"}
 SOURCES = ("values", "grid", "random")
 #: grid values are rounded to this many significant digits, so that linspace's rounding
 #: (0.030000000000000002) does not reach the keys, the table and the figure
@@ -103,7 +114,8 @@ class Case:
 
     base : the reference as the sweep file writes it (it goes into the key); reference : the
     same, resolved against the sweep file's folder (what is loaded); backend : load_backend's
-    ``prefer``.
+    ``prefer``; after : the key of the case whose optimum starts this one (a chained
+    "optimal" case), None for a start from strategy C.
     """
 
     base: str
@@ -112,10 +124,11 @@ class Case:
     strategy: str
     simulate: bool = False
     backend: str = "auto"
+    after: str | None = None
 
     @property
     def key(self) -> str:
-        return case_key(self.base, self.assignments, self.strategy)
+        return case_key(self.base, self.assignments, self.strategy, self.after)
 
     def inputs(self) -> dict:
         return {**dict(self.assignments), "strategy": self.strategy}
@@ -136,16 +149,35 @@ class Sweep:
     simulate: bool = False
     seed: int = 0
     backend: str = "auto"
+    #: the axis field along which "optimal" cases start from their neighbour's optimum (None: each from C)
+    chain: str | None = None
 
     @property
     def columns(self) -> tuple[str, ...]:
         return tuple(axis.field for axis in self.axes) + RESULT_COLUMNS
 
     def cases(self) -> tuple[Case, ...]:
-        """The cartesian product of the axes (in declared order) times the strategies."""
+        """The cartesian product of the axes (in declared order) times the strategies; with a
+        chain, each "optimal" case names the case before it along the chain's axis."""
         fields = [axis.field for axis in self.axes]
-        return tuple(Case(self.base, self.reference, tuple(zip(fields, values)), strategy, self.simulate, self.backend)
-                     for values in itertools.product(*(axis.values for axis in self.axes)) for strategy in self.strategies)
+        cases = [Case(self.base, self.reference, tuple(zip(fields, values)), strategy, self.simulate, self.backend)
+                 for values in itertools.product(*(axis.values for axis in self.axes)) for strategy in self.strategies]
+        if self.chain is None:
+            return tuple(cases)
+        along = fields.index(self.chain)
+        chains: dict[tuple, list[int]] = {}
+        for k, case in enumerate(cases):
+            if case.strategy == "optimal":
+                held = tuple(json.dumps(_canonical(v)) for j, (_, v) in enumerate(case.assignments) if j != along)
+                chains.setdefault(held, []).append(k)
+        for members in chains.values():
+            members.sort(key=lambda k: _sort_order(cases[k].assignments[along][1]))
+            middle = (len(members) - 1) // 2
+            outward = [(members[j + 1], members[j]) for j in range(middle - 1, -1, -1)]
+            outward += [(members[j - 1], members[j]) for j in range(middle + 1, len(members))]
+            for before, k in outward:  # each ``before`` is final when its successor is made
+                cases[k] = replace(cases[k], after=cases[before].key)
+        return tuple(cases)
 
 
 def _canonical(value):
@@ -153,28 +185,32 @@ def _canonical(value):
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
 
 
-def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str) -> str:
-    """sha256 of the base reference, the axis assignments, the strategy and the sweep format.
+def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str, after: str | None = None) -> str:
+    """sha256 of the base reference, the axis assignments, the strategy, the sweep format and,
+    for a chained case, its predecessor's key.
 
     The assignments are sorted by field and numbers written as floats, so that reordering the
     axes or writing 60 for 60.0 does not change the key."""
     payload = {"format": SWEEP_FORMAT, "base": base, "strategy": strategy,
                "axes": sorted([field, _canonical(value)] for field, value in assignments)}
+    if after is not None:
+        payload["after"] = after
     return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 # ---------------------------------------------------------------- reading and validation
 
-def load_sweep(source: str | Path, strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
+def load_sweep(source: str | Path, strategies: Sequence[str] | None = None, backend: str = "auto",
+               chain: str | None = None) -> Sweep:
     """Read and validate a sweep file or a shipped sweep's name (``BUILTIN_SWEEPS``);
-    ``strategies`` replaces the file's (e.g. from the CLI)."""
+    ``strategies`` and ``chain`` (a field, or "none") replace the file's (e.g. from the CLI)."""
     document, label = read_document(source, BUILTIN_SWEEPS)
     directory = Path(".") if str(source) in BUILTIN_SWEEPS else Path(source).parent
-    return parse_sweep(document, directory, label, strategies, backend)
+    return parse_sweep(document, directory, label, strategies, backend, chain)
 
 
 def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sweep",
-                strategies: Sequence[str] | None = None, backend: str = "auto") -> Sweep:
+                strategies: Sequence[str] | None = None, backend: str = "auto", chain: str | None = None) -> Sweep:
     """A Sweep from a parsed TOML document; ScenarioError naming the TOML path of any problem."""
     _check_keys(document, "", {"sweep"}, {"sweep"})
     t = _check_keys(document["sweep"], "sweep", SWEEP_KEYS, {"base", "axes"})
@@ -187,6 +223,11 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
     simulate = t.get("simulate", False)
     if not isinstance(simulate, bool):
         raise ScenarioError("sweep.simulate", f"must be true or false, got {simulate!r}")
+    chain_path = "sweep.chain" if chain is None else "--chain"
+    if chain is None:
+        chain = None if "chain" not in t else _string(t["chain"], "sweep.chain")
+    elif chain == "none":
+        chain = None
     if strategies is None:
         chosen = _strategies(t.get("strategies", ["baseline"]), "sweep.strategies")
     else:
@@ -200,7 +241,9 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
         if axis.field in {a.field for a in axes}:
             raise ScenarioError(f"sweep.axes[{i}].field", f"{axis.field!r} is already swept by another axis")
         axes.append(axis)
-    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend)
+    if chain is not None and chain not in {axis.field for axis in axes}:
+        raise ScenarioError(chain_path, f"must be one of the swept fields ({', '.join(a.field for a in axes)}), got {chain!r}")
+    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain)
     _check_fields(sweep)
     _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
     return sweep
@@ -381,23 +424,46 @@ def _plan(scenario: Scenario, backend: Backend) -> Plan:
                          scenario_hash=scenario.hash)
 
 
-def _planned(case: Case) -> tuple[Scenario, Plan | None, str, Backend]:
-    """The case's plan, the scenario it was made for and its status (None: no plan at all)."""
+def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan | None, str, Backend, dict | None]:
+    """The case's plan, the scenario it was made for, its status (None: no plan at all) and,
+    for a solved "optimal" case, its optimum's nodes (``Optimum.as_dict``); ``previous``: the
+    nodes a chained case starts from."""
     scenario = case_scenario(case.reference, case.assignments)
     backend = worker_backend(scenario.robot.structure, case.backend)
     capture = capture_time(case.assignments)
     if case.strategy == "baseline":
         plan = _plan(scenario, backend)
-        return scenario, plan, plan.status, backend
+        return scenario, plan, plan.status, backend, None
     if case.strategy in STRATEGY_CASES:
         strategy = strategy_scenario(case.strategy, scenario, capture)
         plan = _plan(strategy, backend)
-        return strategy, plan, plan.status, backend
-    from .optimal import OptimalOptions, optimize
+        return strategy, plan, plan.status, backend, None
+    from .optimal import OptimalOptions, Optimum, optimize
 
-    warm = _plan(strategy_scenario("C", scenario, capture), backend)
-    result = optimize(scenario, backend, OptimalOptions(intervals=OPTIMAL_INTERVALS), warm_start=warm, warm_label="C")
-    return scenario, result.plan, result.status if result.plan is not None else result.describe(), backend
+    options = OptimalOptions(intervals=OPTIMAL_INTERVALS)
+
+    def from_c():
+        return optimize(scenario, backend, options, warm_start=_plan(strategy_scenario("C", scenario, capture), backend), warm_label="C")
+
+    try:
+        start = None if previous is None else Optimum.from_dict(previous, "the previous case's optimum")
+    except ScenarioError:  # a damaged optima file: start as if there were none
+        start = None
+    if start is None:
+        result = from_c()
+        status = result.status if result.plan is not None else result.describe()
+        if case.after is not None:
+            status += " (from C: the case before it in the chain has no optimum)"
+    else:
+        result = optimize(scenario, backend, options, warm_start=start, warm_label="previous case")
+        status = (result.status if result.plan is not None else result.describe()) + " (from the previous case's optimum)"
+        if not result.success:
+            again = from_c()
+            if again.success or not result.plan:
+                result = again
+                status = (again.status if again.plan is not None else again.describe()) + \
+                         " (from C: the start from the previous case's optimum failed)"
+    return scenario, result.plan, status, backend, result.optimum.as_dict() if result.success else None
 
 
 def _measured(scenario: Scenario, plan: Plan, backend: Backend, simulate: bool) -> dict:
@@ -423,21 +489,25 @@ def _measured(scenario: Scenario, plan: Plan, backend: Backend, simulate: bool) 
     }
 
 
-def run_case(case: Case) -> dict:
+def run_case(case: Case, previous: dict | None = None) -> dict:
     """One row of the table: the case's inputs and what its plan achieved.
 
     success : the plan reaches the capture (collisions are the separate collision_free);
     energy : ∫ τᵀτ dt (N^2 m^2 s) of a successful plan; max_omega_base : rad/s under the
     scenario's control, NaN unless the sweep simulates. A case that cannot be planned is a
-    result, not an exception: its status reads "error: <message>".
+    result, not an exception: its status reads "error: <message>". ``previous``: the optimum a
+    chained case starts from (``_planned``); a solved "optimal" case's row carries its own under
+    "optimum", which is not a column.
     """
     started = time.perf_counter()
     row = {**case.inputs(), "success": False, "status": "", "stop_reason": "", "stop_time_s": float("nan"),
            "energy": float("nan"), "min_S": float("nan"), "min_clearance_m": float("nan"), "collision_free": None,
            "max_omega_base": float("nan")}
     try:
-        scenario, plan, status, backend = _planned(case)
+        scenario, plan, status, backend, optimum = _planned(case, previous)
         row["status"] = status
+        if optimum is not None:
+            row["optimum"] = optimum
         if plan is not None:
             row.update(_measured(scenario, plan, backend, case.simulate))
     except Exception as exc:  # noqa: BLE001 -- any failure of one case is recorded, and the sweep goes on
@@ -563,24 +633,45 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
 
     futures: dict[Future, Case] = {}
     broken: list[str] = []
+    optima = out_dir / OPTIMA_NAME
+    # a chained case waits for the case before it, unless that one is done (and its optimum on disk)
+    waiting: dict[str, list[Case]] = {}
+    pending_keys = {c.key for c in pending}
+    ready = []
+    for case in pending:
+        if case.after in pending_keys:
+            waiting.setdefault(case.after, []).append(case)
+        else:
+            ready.append(case)
+
+    def submit(case: Case) -> None:
+        futures[executor.submit(run_case, case, _read_optimum(optima, case.after))] = case
+
     try:
         with open(results, "a", newline="", encoding="utf-8") as handle, \
                 tqdm(total=len(cases), initial=reused, desc="sweep", unit="case", file=sys.stderr,
                      disable=not progress, dynamic_ncols=True) as bar:
             if handle.tell() == 0:
                 _append(handle, columns)
-            for case in pending:  # one at a time, so an interrupt cancels every one already submitted
-                futures[executor.submit(run_case, case)] = case
-            for future in as_completed(futures):
+            for case in ready:  # one at a time, so an interrupt cancels every one already submitted
+                submit(case)
+            while futures:
+                future = next(as_completed(futures))
+                case = futures.pop(future)
                 try:
                     row = future.result()
                 except Exception as exc:  # noqa: BLE001 -- the worker failed, not the case: keep the others
-                    broken.append(f"{futures[future].describe()}: {type(exc).__name__}: {exc}")
-                    continue
-                cells = [_cell(row[c]) for c in columns]
-                _append(handle, cells)
-                done[row["key"]] = dict(zip(columns, cells))
-                bar.update()
+                    broken.append(f"{case.describe()}: {type(exc).__name__}: {exc}")
+                    row = None
+                if row is not None:
+                    if "optimum" in row:  # before the row: a row on disk means its optimum is there too
+                        atomic_write_bytes(optima / f"{row['key']}.json", json.dumps(row["optimum"]).encode())
+                    cells = [_cell(row[c]) for c in columns]
+                    _append(handle, cells)
+                    done[row["key"]] = dict(zip(columns, cells))
+                    bar.update()
+                    for successor in waiting.pop(case.key, []):  # those of a lost case wait for the next run
+                        submit(successor)
     except BaseException:
         if own:
             # the pool cancels its own pending cases; cancelling them here as well would race
@@ -600,6 +691,16 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     rows = table_rows(sweep, done)
     table = write_table(out_dir / TABLE_NAME, columns, rows)
     return SweepRun(results, table, tuple(rows), len(pending), reused)
+
+
+def _read_optimum(folder: Path, key: str | None) -> dict | None:
+    """The optimum a finished case left in ``folder`` (None: no key, or it has none)."""
+    if key is None:
+        return None
+    try:
+        return json.loads((folder / f"{key}.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _append(handle, cells: Sequence[str]) -> None:

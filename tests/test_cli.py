@@ -410,7 +410,7 @@ def test_bench_quick(long_runs, work):
 def test_optimize_help(env):
     result = rlplan(env, "optimize", "--help")
     assert_ok(result)
-    for option in ("--intervals", "--warm-start", "--max-time", "--out"):
+    for option in ("--intervals", "--warm-start", "--max-time", "--mu-init", "--out"):
         assert option in result.stdout
 
 

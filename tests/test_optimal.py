@@ -16,7 +16,8 @@ from rlplan.scenario import load_scenario
 
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
-                                 {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"}, {"mu_strategy": "probing"}])
+                                 {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"}, {"mu_strategy": "probing"},
+                                 {"mu_init": 0.0}, {"mu_init": "0.01"}])
 def test_invalid_options_name_the_field(bad):
     with pytest.raises(ScenarioError) as info:
         OptimalOptions(**bad)

@@ -322,3 +322,101 @@ def test_dask_missing_says_what_to_install(monkeypatch, tmp_path, capsys):
     (tmp_path / "tiny.toml").write_text(TINY)
     assert main(["sweep", str(tmp_path / "tiny.toml"), "--dask", "local", "--out", str(tmp_path / "out")]) == 2
     assert 'pip install "rlplan[sweep]"' in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- chains of optimal cases
+
+CHAINED = TINY.replace('strategies = ["baseline", "A"]', 'strategies = ["A", "optimal"]\nchain = "object.spin_rate"')
+
+
+def test_a_chain_links_each_optimal_case_to_the_one_before_along_its_axis():
+    chained, plain = sweep_of(CHAINED).cases(), sweep_of(CHAINED.replace('chain = "object.spin_rate"', "")).cases()
+    by = {(c.assignments, c.strategy): c for c in chained}
+    for case in plain:
+        mine = by[case.assignments, case.strategy]
+        spin, capture = dict(case.assignments)["object.spin_rate"], dict(case.assignments)["capture_time"]
+        if case.strategy == "A" or spin == 0.01:  # not chained, or a chain's first: the same case as without a chain
+            assert mine.after is None and mine.key == case.key
+        else:
+            before = by[(("object.spin_rate", 0.01), ("capture_time", capture)), "optimal"]
+            assert mine.after == before.key and mine.key != case.key
+    # the chain follows the axis' values, not the order they are listed in
+    reversed_order = sweep_of(CHAINED.replace("values = [0.01, 0.02]", "values = [0.02, 0.01]")).cases()
+    assert {c.key for c in reversed_order} == {c.key for c in chained}
+    # five values: from the middle one outward both ways
+    five = sweep_of(CHAINED.replace("values = [0.01, 0.02]", "values = [0.04, 0.0, 0.03, 0.01, 0.02]")).cases()
+    optimal = {dict(c.assignments)["object.spin_rate"]: c for c in five
+               if c.strategy == "optimal" and dict(c.assignments)["capture_time"] == 90.0}
+    after = {spin: next((s for s, o in optimal.items() if o.key == c.after), None) for spin, c in optimal.items()}
+    assert after == {0.02: None, 0.01: 0.02, 0.0: 0.01, 0.03: 0.02, 0.04: 0.03}
+
+
+@pytest.mark.parametrize("line, message", [('chain = "object.radius"', "must be one of the swept fields"),
+                                           ("chain = 1", "must be a string")])
+def test_a_chain_must_name_a_swept_field(line, message):
+    with pytest.raises(ScenarioError, match=rf"sweep\.chain: {message}"):
+        sweep_of(CHAINED.replace('chain = "object.spin_rate"', line))
+
+
+def test_the_command_line_chain_replaces_the_file_s():
+    assert parse_sweep(tomllib.loads(TINY), chain="capture_time").chain == "capture_time"
+    assert parse_sweep(tomllib.loads(CHAINED), chain="none").chain is None
+    assert parse_sweep(tomllib.loads(CHAINED)).chain == "object.spin_rate"
+    with pytest.raises(ScenarioError, match=r"--chain: must be one of the swept fields"):
+        parse_sweep(tomllib.loads(TINY), chain="object.radius")
+
+
+def test_a_chained_case_runs_after_the_one_before_from_its_optimum(tmp_path, monkeypatch):
+    """The scheduling alone (the cases are stand-ins): each chained case is submitted once the
+    case before it has finished, with that case's optimum; its optimum is kept on disk, so a
+    resumed sweep starts the rest of the chain from it; a case without one starts from nothing."""
+    import rlplan.sweep as sweep_module
+
+    calls = []
+
+    def fake(case, previous=None):
+        calls.append((case.key, previous))
+        row = {**case.inputs(), "success": True, "status": "ok", "stop_reason": "", "stop_time_s": 0.0, "energy": 1.0,
+               "min_S": 1.0, "min_clearance_m": 1.0, "collision_free": True, "max_omega_base": 0.0, "runtime_s": 0.0,
+               "key": case.key}
+        if case.strategy == "optimal" and dict(case.assignments)["capture_time"] == 120.0:  # the 90 s chain has no optima
+            row["optimum"] = {"from": case.key}
+        return row
+
+    monkeypatch.setattr(sweep_module, "run_case", fake)
+    sweep = sweep_of(CHAINED)
+    cases = {c.key: c for c in sweep.cases()}
+    run_sweep(sweep, tmp_path, executor=CountingExecutor(), progress=False)
+    order = [key for key, _ in calls]
+    assert sorted(order) == sorted(cases) and len(order) == 8
+    for key, previous in calls:
+        after = cases[key].after
+        if after is None:
+            assert previous is None
+        else:
+            assert order.index(after) < order.index(key)
+            assert previous == ({"from": after} if dict(cases[key].assignments)["capture_time"] == 120.0 else None)
+    kept = sorted(p.stem for p in (tmp_path / "optima").iterdir())
+    assert kept == sorted(k for k, c in cases.items() if c.strategy == "optimal" and dict(c.assignments)["capture_time"] == 120.0)
+    # resumed without the second cases of the chains: they start from the optima left on disk
+    lines = (tmp_path / RESULTS_NAME).read_text().splitlines(keepends=True)
+    seconds = {k for k, c in cases.items() if c.after is not None}
+    (tmp_path / RESULTS_NAME).write_text("".join(line for line in lines if line.strip().split(",")[-1] not in seconds))
+    calls.clear()
+    run_sweep(sweep, tmp_path, executor=CountingExecutor(), progress=False)
+    assert sorted(key for key, _ in calls) == sorted(seconds)
+    assert {key: previous for key, previous in calls} == {
+        k: ({"from": cases[k].after} if dict(cases[k].assignments)["capture_time"] == 120.0 else None) for k in seconds}
+
+
+def test_a_chained_optimal_case_starts_from_the_optimum_before_it(tmp_path):
+    """Two III-C cases, 0.02 and then 0.021 rad/s: the second from the first's optimum, which
+    captures at the second's grapple velocity, clear of the object."""
+    text = CHAINED.replace('strategies = ["A", "optimal"]', 'strategies = ["optimal"]').replace(
+        "values = [0.01, 0.02]", "values = [0.02, 0.021]").replace("values = [90.0, 120.0]", "values = [120.0]")
+    run = run_sweep(sweep_of(text), tmp_path, executor=CountingExecutor(), progress=False)
+    first, second = run.rows
+    assert first["success"] == second["success"] == "true" and first["collision_free"] == second["collision_free"] == "true"
+    assert "from" not in first["status"] and second["status"].endswith("(from the previous case's optimum)")
+    assert len(list((tmp_path / "optima").iterdir())) == 2
+    assert float(second["energy"]) == pytest.approx(float(first["energy"]), rel=0.1)
