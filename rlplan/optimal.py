@@ -628,9 +628,10 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names)
 
 
-#: MUMPS without its own row and column scaling (IPOPT scales the problem): the same iterates on
-#: III-C (92 iterations from C at mu_init 0.01, the same optimum) with IPOPT's own time per
-#: iteration 15.6-16.8 ms instead of 23.8-25.6 ms, the whole solve 10 % faster (2026-12-16)
+#: MUMPS without its own row and column scaling (IPOPT scales the problem): on III-C from C at
+#: mu_init 0.01 the same 92 iterates to the same optimum, with IPOPT's own time per iteration
+#: 15.6-16.8 ms instead of 23.8-25.6 ms, the whole solve 10 % faster (2026-12-16); at mu_init 0.1
+#: the rounding changes the path (181 iterations instead of 163, the same optimum, 13.1 s against 13.5 s)
 MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
 #: the derivative functions CasADi generates when it makes a solver, and the options that hand them to another
 DERIVATIVES = {"nlp_grad_f": "grad_f", "nlp_jac_g": "jac_g", "nlp_hess_l": "hess_lag"}

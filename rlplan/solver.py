@@ -1,13 +1,17 @@
-"""IPOPT through CasADi, with CasADi's bundled linear algebra held to one thread.
+"""IPOPT through CasADi, with CasADi's bundled OpenBLAS held to one thread.
 
-CasADi's wheel ships its own OpenBLAS (pthreads) and GNU OpenMP runtime, which MUMPS calls.
-Their worker threads spin between the small dense kernels of this project's KKT systems, and
-spinning threads take a core another solve could use. Measured with two III-C solves from
-cold (106 iterations) at once, as a sweep's two workers run them: 11.8 and 12.1 s of IPOPT
-with two threads each, 9.0 and 8.9 s with one; alone, a solve takes the same time either
-way. So before the first solver is made rlplan sets
-both runtimes to ``RLPLAN_SOLVER_THREADS`` threads (default 1). Only CasADi's private copies
-are touched: NumPy's BLAS and the process's own OpenMP settings are left as they are.
+CasADi's wheel ships its own OpenBLAS (pthreads), which MUMPS and IPOPT call. Its worker
+threads spin between the small dense kernels of this project's KKT systems, and spinning
+threads take a core another solve could use. Measured with two III-C solves from cold at once
+(``mu_init=0.01``, 106 iterations), as a sweep's two workers run them: 11.8 and 12.1 s of IPOPT
+with two threads each, 9.0 and 8.9 s with one; with MUMPS's own scaling off (optimal.MUMPS)
+8.9-9.1 s against 7.1-9.0 s; alone, a solve takes the same time either way.
+So before each solver is made rlplan sets that OpenBLAS to ``RLPLAN_SOLVER_THREADS`` threads
+(default 1). Only CasADi's private copy is touched: NumPy's BLAS is left as it is.
+
+The wheel holds the library three times (``.so``, ``.so.0``, ``.so.0.3``, separate files), and
+IPOPT loads the one its SONAME names (``.so.0``). Setting another copy would change nothing,
+so the copies already in the process are set, or, before IPOPT has loaded one, the SONAME's.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
+import re
 from functools import lru_cache
 from pathlib import Path
 
@@ -24,8 +29,8 @@ from .errors import ScenarioError
 
 log = logging.getLogger("rlplan")
 
-#: (library file pattern in CasADi's folder, the function that sets its thread count)
-RUNTIMES = (("libcasadi-tp-openblas.so*", "openblas_set_num_threads"), ("libgomp*.so*", "omp_set_num_threads"))
+#: CasADi's bundled OpenBLAS, its thread-count setter, and the file its SONAME names
+OPENBLAS, SETTER, SONAME = "libcasadi-tp-openblas.so*", "openblas_set_num_threads", re.compile(r"\.so\.\d+$")
 
 
 def solver_threads() -> int:
@@ -40,28 +45,38 @@ def solver_threads() -> int:
     return threads
 
 
-@lru_cache(maxsize=1)
-def _runtimes() -> tuple[tuple[str, object], ...]:
-    """(library name, its thread-count setter) of each runtime the CasADi wheel ships."""
+def _loaded(folder: Path) -> list[Path]:
+    """The copies of the bundled OpenBLAS this process has mapped (none where /proc is missing)."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return []
+    paths = {Path(line.split(maxsplit=5)[-1]) for line in maps.splitlines() if "libcasadi-tp-openblas" in line}
+    return sorted(p for p in paths if p.parent == folder and p.match(OPENBLAS))
+
+
+@lru_cache(maxsize=4)
+def _setters(loaded: tuple[Path, ...]) -> tuple[tuple[str, object], ...]:
+    """(file name, thread-count setter) of each copy to set: those ``loaded``, else the SONAME's."""
     folder = Path(ca.__file__).resolve().parent
+    copies = list(loaded) or sorted(folder.glob(OPENBLAS), key=lambda p: not SONAME.search(p.name))[:1]
     found = []
-    for pattern, setter in RUNTIMES:
-        for path in sorted(folder.glob(pattern)):
-            try:
-                found.append((path.name, getattr(ctypes.CDLL(str(path)), setter)))
-            except (OSError, AttributeError):
-                continue
-            break
-    log.debug("bundled solver runtimes: %s", ", ".join(name for name, _ in found) or "none found")
+    for path in copies:
+        try:
+            found.append((path.name, getattr(ctypes.CDLL(str(path)), SETTER)))
+        except (OSError, AttributeError):
+            continue
     return tuple(found)
 
 
 def limit_threads(threads: int) -> tuple[str, ...]:
-    """Set CasADi's bundled OpenBLAS and OpenMP runtimes to ``threads``; returns the libraries
-    set (none when the wheel ships neither, e.g. a CasADi built against system libraries)."""
-    for _, setter in _runtimes():
+    """Set CasADi's bundled OpenBLAS to ``threads``; returns the files set (none when the wheel
+    ships no OpenBLAS of its own, e.g. a CasADi built against system libraries)."""
+    setters = _setters(tuple(_loaded(Path(ca.__file__).resolve().parent)))
+    for _, setter in setters:
         setter(ctypes.c_int(threads))
-    return tuple(name for name, _ in _runtimes())
+    log.debug("solver threads %d: %s", threads, ", ".join(name for name, _ in setters) or "no bundled OpenBLAS")
+    return tuple(name for name, _ in setters)
 
 
 def ipopt(name: str, problem: dict, options: dict) -> ca.Function:

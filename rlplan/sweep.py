@@ -29,7 +29,9 @@ strategy C; from it the chain runs outward both ways, each case from the optimum
 neighbour (``optimize(..., warm_start=previous)``), or from C again if that solve fails (the
 result with a plan wins; from C when both have one). The optima are kept in
 ``optima/<key>.json`` beside the results, so a resumed chain goes on from where it stopped; a
-chained case's key holds its predecessor's, since its result depends on it. On the shipped
+chained case's key holds its predecessor's, since its result depends on it. (A chain's middle
+case has an unchained case's key: reused from a run without chains, it has no optimum kept,
+and its neighbours start from C, as their status says.) On the shipped
 III-C grid (steps of 0.01 rad/s) chaining lowered the median case from 20.8 to 14.8 s and the
 energy in 11 of 25 cases, but raised it in 7 and took as long in all: it is not the default.
 
@@ -455,11 +457,14 @@ def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan |
         if case.after is not None:
             status += " (from C: the case before it in the chain has no optimum)"
     else:
-        result = optimize(scenario, backend, options, warm_start=start, warm_label="previous case")
-        status = (result.status if result.plan is not None else result.describe()) + " (from the previous case's optimum)"
-        if not result.success:
+        try:
+            result = optimize(scenario, backend, options, warm_start=start, warm_label="previous case")
+            status = (result.status if result.plan is not None else result.describe()) + " (from the previous case's optimum)"
+        except ScenarioError:  # an optimum of another shape (intervals, joints): from C, as on any failure
+            result = None
+        if result is None or not result.success:
             again = from_c()
-            if again.success or not result.plan:
+            if result is None or again.success or not result.plan:
                 result = again
                 status = (again.status if again.plan is not None else again.describe()) + \
                          " (from C: the start from the previous case's optimum failed)"
@@ -645,7 +650,10 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
             ready.append(case)
 
     def submit(case: Case) -> None:
-        futures[executor.submit(run_case, case, _read_optimum(optima, case.after))] = case
+        try:
+            futures[executor.submit(run_case, case, _read_optimum(optima, case.after))] = case
+        except RuntimeError as exc:  # a pool broken by a dead worker takes no more work (BrokenExecutor)
+            broken.append(f"{case.describe()}: not started: {type(exc).__name__}: {exc}")
 
     try:
         with open(results, "a", newline="", encoding="utf-8") as handle, \
@@ -686,7 +694,9 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     if own:
         executor.shutdown(wait=True)
     if broken:
-        raise RlplanError(f"{len(broken)} case(s) were lost with their worker (run again to retry them); "
+        waiting_count = sum(len(cases) for cases in waiting.values())
+        later = f", and {waiting_count} chained case(s) wait for them" if waiting_count else ""
+        raise RlplanError(f"{len(broken)} case(s) were lost with their worker{later} (run again to retry them); "
                           f"first: {broken[0]}")
     rows = table_rows(sweep, done)
     table = write_table(out_dir / TABLE_NAME, columns, rows)

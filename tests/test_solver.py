@@ -1,4 +1,4 @@
-"""CasADi's bundled linear algebra on the thread count rlplan sets (rlplan.solver)."""
+"""CasADi's bundled OpenBLAS on the thread count rlplan sets (rlplan.solver)."""
 
 from __future__ import annotations
 
@@ -9,31 +9,38 @@ import casadi as ca
 import pytest
 
 from rlplan.errors import ScenarioError
-from rlplan.solver import ipopt, limit_threads, solver_threads
+from rlplan.solver import _loaded, ipopt, limit_threads, solver_threads
+
+QUIET = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
 
 
-def bundled(pattern: str) -> ctypes.CDLL:
-    return ctypes.CDLL(str(sorted(Path(ca.__file__).resolve().parent.glob(pattern))[0]))
+def used_openblas() -> ctypes.CDLL:
+    """The copy of the bundled OpenBLAS that IPOPT has loaded, after a plain CasADi solve."""
+    x = ca.SX.sym("x")
+    ca.nlpsol("plain", "ipopt", {"x": x, "f": (x - 1) ** 2}, QUIET)(x0=0)
+    loaded = _loaded(Path(ca.__file__).resolve().parent)
+    assert [p.name for p in loaded] == ["libcasadi-tp-openblas.so.0"]  # the SONAME's file, not .so or .so.0.3
+    return ctypes.CDLL(str(loaded[0]))
 
 
-def test_the_bundled_runtimes_take_the_thread_count():
-    """The wheel ships both runtimes; each then reports the count set, and back."""
-    openblas, gomp = bundled("libcasadi-tp-openblas.so*"), bundled("libgomp*.so*")
+def test_the_copy_ipopt_uses_takes_the_thread_count():
+    openblas = used_openblas()
     try:
         for threads in (2, 1, 2):
-            assert len(limit_threads(threads)) == 2
-            assert openblas.openblas_get_num_threads() == threads and gomp.omp_get_max_threads() == threads
+            assert limit_threads(threads) == ("libcasadi-tp-openblas.so.0",)
+            assert openblas.openblas_get_num_threads() == threads
     finally:
         limit_threads(solver_threads())
 
 
 def test_a_solver_is_made_on_the_configured_threads(monkeypatch):
     monkeypatch.setenv("RLPLAN_SOLVER_THREADS", "1")
-    bundled("libcasadi-tp-openblas.so*").openblas_set_num_threads(2)
+    openblas = used_openblas()
+    openblas.openblas_set_num_threads(2)
     x = ca.SX.sym("x")
-    solver = ipopt("square", {"x": x, "f": (x - 3) ** 2}, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
+    solver = ipopt("square", {"x": x, "f": (x - 3) ** 2}, QUIET)
     assert float(solver(x0=0)["x"]) == pytest.approx(3.0)
-    assert bundled("libcasadi-tp-openblas.so*").openblas_get_num_threads() == 1
+    assert openblas.openblas_get_num_threads() == 1
 
 
 @pytest.mark.parametrize("value", ["0", "-2", "two", "1.5"])

@@ -420,3 +420,42 @@ def test_a_chained_optimal_case_starts_from_the_optimum_before_it(tmp_path):
     assert "from" not in first["status"] and second["status"].endswith("(from the previous case's optimum)")
     assert len(list((tmp_path / "optima").iterdir())) == 2
     assert float(second["energy"]) == pytest.approx(float(first["energy"]), rel=0.1)
+
+
+def test_an_optimum_of_another_shape_starts_the_case_from_c():
+    """A kept optimum of 5 intervals cannot start a 12-interval case: it is solved from C."""
+    text = CHAINED.replace('strategies = ["A", "optimal"]', 'strategies = ["optimal"]').replace(
+        "values = [0.01, 0.02]", "values = [0.02, 0.021]").replace("values = [90.0, 120.0]", "values = [120.0]")
+    second = [c for c in sweep_of(text).cases() if c.after is not None][0]
+    small = {"phi": np.zeros((6, 6)).tolist(), "phi_dot": np.zeros((6, 6)).tolist(), "phi_ddot": np.zeros((6, 6)).tolist(),
+             "energy": 1.0}
+    row = run_case(second, small)
+    assert row["success"] is True and row["collision_free"] is True
+    assert row["status"].endswith("(from C: the start from the previous case's optimum failed)")
+    assert len(row["optimum"]["phi"]) == 13
+
+
+def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, monkeypatch):
+    """A pool whose worker died refuses new work: the sweep keeps the finished row and says
+    which cases were lost and how many chained ones wait for them, instead of a raw traceback."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    import rlplan.sweep as sweep_module
+    from rlplan.errors import RlplanError
+
+    class BreakingExecutor(CountingExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            if self.submitted:
+                raise BrokenProcessPool("a child process terminated abruptly")
+            return super().submit(fn, *args, **kwargs)
+
+    def fake(case, previous=None):
+        return {**case.inputs(), "success": True, "status": "ok", "stop_reason": "", "stop_time_s": 0.0, "energy": 1.0,
+                "min_S": 1.0, "min_clearance_m": 1.0, "collision_free": True, "max_omega_base": 0.0, "runtime_s": 0.0,
+                "key": case.key, "optimum": {"from": case.key}}
+
+    monkeypatch.setattr(sweep_module, "run_case", fake)
+    sweep = sweep_of(CHAINED.replace('strategies = ["A", "optimal"]', 'strategies = ["optimal"]'))
+    with pytest.raises(RlplanError, match=r"^2 case\(s\) were lost with their worker, and 1 chained case\(s\) wait for them"):
+        run_sweep(sweep, tmp_path, executor=BreakingExecutor(), progress=False)
+    assert len(read_results(tmp_path / RESULTS_NAME, sweep.columns)) == 1
