@@ -985,7 +985,8 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
 
 def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
     """Section 4: the optimal planner on the III-C case, cold (``optimal.cold_start``) and warm
-    (from strategy C), against the number of collocation intervals. Every run is reported
+    (from strategy C), against the number of collocation intervals, and at 12 intervals also
+    with ``mu_init`` 0.01 (full run only). Every run is reported
     with its IPOPT status, iterations and times, converged or not."""
     from rlplan import optimal
 
@@ -995,9 +996,12 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
     limit = 3.0 if cfg.quick else 60.0
     rows = []
     for intervals in grid:
-        for label, start in (("cold", None), ("warm C", warm)):
+        starts = [("cold", None, 0.1), ("warm C", warm, 0.1)]
+        if not cfg.quick and intervals == 12:  # the smaller first barrier of OptimalOptions.mu_init
+            starts += [("cold, mu_init 0.01", None, 0.01), ("warm C, mu_init 0.01", warm, 0.01)]
+        for label, start, mu_init in starts:
             log(f"optimal planner on {scenario_name}, {intervals} intervals, {label} ...")
-            options = optimal.OptimalOptions(intervals=intervals, max_time=limit)
+            options = optimal.OptimalOptions(intervals=intervals, max_time=limit, mu_init=mu_init)
             t0 = time.perf_counter()
             try:
                 result = optimal.optimize(scenario, compiled, options, warm_start=start, warm_label=label)
