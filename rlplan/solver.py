@@ -45,6 +45,10 @@ def solver_threads() -> int:
     return threads
 
 
+def _folder() -> Path:
+    return Path(ca.__file__).resolve().parent
+
+
 def _loaded(folder: Path) -> list[Path]:
     """The copies of the bundled OpenBLAS this process has mapped (none where /proc is missing)."""
     try:
@@ -58,8 +62,7 @@ def _loaded(folder: Path) -> list[Path]:
 @lru_cache(maxsize=4)
 def _setters(loaded: tuple[Path, ...]) -> tuple[tuple[str, object], ...]:
     """(file name, thread-count setter) of each copy to set: those ``loaded``, else the SONAME's."""
-    folder = Path(ca.__file__).resolve().parent
-    copies = list(loaded) or sorted(folder.glob(OPENBLAS), key=lambda p: not SONAME.search(p.name))[:1]
+    copies = list(loaded) or sorted(_folder().glob(OPENBLAS), key=lambda p: not SONAME.search(p.name))[:1]
     found = []
     for path in copies:
         try:
@@ -72,7 +75,7 @@ def _setters(loaded: tuple[Path, ...]) -> tuple[tuple[str, object], ...]:
 def limit_threads(threads: int) -> tuple[str, ...]:
     """Set CasADi's bundled OpenBLAS to ``threads``; returns the files set (none when the wheel
     ships no OpenBLAS of its own, e.g. a CasADi built against system libraries)."""
-    setters = _setters(tuple(_loaded(Path(ca.__file__).resolve().parent)))
+    setters = _setters(tuple(_loaded(_folder())))
     for _, setter in setters:
         setter(ctypes.c_int(threads))
     log.debug("solver threads %d: %s", threads, ", ".join(name for name, _ in setters) or "no bundled OpenBLAS")

@@ -443,31 +443,25 @@ def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan |
     from .optimal import OptimalOptions, Optimum, optimize
 
     options = OptimalOptions(intervals=OPTIMAL_INTERVALS)
-
-    def from_c():
-        return optimize(scenario, backend, options, warm_start=_plan(strategy_scenario("C", scenario, capture), backend), warm_label="C")
-
     try:
         start = None if previous is None else Optimum.from_dict(previous, "the previous case's optimum")
     except ScenarioError:  # a damaged optima file: start as if there were none
         start = None
-    if start is None:
-        result = from_c()
-        status = result.status if result.plan is not None else result.describe()
-        if case.after is not None:
-            status += " (from C: the case before it in the chain has no optimum)"
-    else:
+    result, note = None, ""
+    if start is not None:
         try:
             result = optimize(scenario, backend, options, warm_start=start, warm_label="previous case")
-            status = (result.status if result.plan is not None else result.describe()) + " (from the previous case's optimum)"
+            note = " (from the previous case's optimum)"
         except ScenarioError:  # an optimum of another shape (intervals, joints): from C, as on any failure
-            result = None
-        if result is None or not result.success:
-            again = from_c()
-            if result is None or again.success or not result.plan:
-                result = again
-                status = (again.status if again.plan is not None else again.describe()) + \
-                         " (from C: the start from the previous case's optimum failed)"
+            pass
+    if result is None or not result.success:
+        warm = _plan(strategy_scenario("C", scenario, capture), backend)
+        again = optimize(scenario, backend, options, warm_start=warm, warm_label="C")
+        if result is None or again.success or not result.plan:
+            result = again
+            note = ("" if case.after is None else " (from C: the start from the previous case's optimum failed)" if start is not None
+                    else " (from C: the case before it in the chain has no optimum)")
+    status = (result.status if result.plan is not None else result.describe()) + note
     return scenario, result.plan, status, backend, result.optimum.as_dict() if result.success else None
 
 
