@@ -2,7 +2,9 @@
 
 Task level: ``ee1.x``, ``ee1.y``, ``ee1.theta``, ``ee2.x``, ... (inertial frame; the velocity of
 ``ee1.theta`` is omega_E1); for a spatial robot ``ee1.x`` .. ``ee1.z``, ``ee1.rx`` .. ``ee1.rz``
-(the velocities of the last three are the components of omega_E1). Joint level: ``phi1`` ..
+(the hand's twist is their velocity: v_E1, then omega_E1; a profile of the last three is one
+of the rotation vector r of R(t) R(0)^T, the attitude against the segment's start in the world
+frame, with omega = J_l(r) rdot, see ``rlplan.planner``). Joint level: ``phi1`` ..
 ``phin``, numbered across arms as in the paper (arm 1 holds phi1..phi3, arm 2 phi4..phi6).
 """
 
@@ -42,9 +44,26 @@ def mask_of(level: str, structure: tuple[int, ...] | SpatialStructure, independe
         if mask[index]:
             raise ScenarioError(f"{field}[{i}]", f"{name!r} is listed twice")
         mask[index] = 1.0
-    dependent, rows = len(names) - int(mask.sum()), kinematics_of(structure).ANGULAR_DIM
-    if dependent < rows:
-        raise ScenarioError(field, f"{len(independent)} independent coordinates leave {dependent} dependent; the "
-                                   f"reactionless condition has {rows} row(s), so at most "
-                                   f"{len(names) - rows} can be independent (the degree of redundancy)")
+    limit = max_independent(level, structure)
+    if len(independent) > limit:
+        rows, n = kinematics_of(structure).ANGULAR_DIM, sum(structure)
+        raise ScenarioError(field, f"{len(independent)} independent coordinates cannot be reactionless: with the "
+                                   f"condition's {rows} row(s) on {n} joint rates, at most {limit} can be "
+                                   f"prescribed (the degree of redundancy)")
     return mask
+
+
+def max_independent(level: str, structure: tuple[int, ...] | SpatialStructure) -> int:
+    """How many of a level's coordinates a reactionless plan can prescribe: the n joint rates
+    must also meet the reactionless rows, so at most n - rows, and no more than there are."""
+    rows = kinematics_of(structure).ANGULAR_DIM
+    return max(0, min(len(coordinate_names(level, structure)), sum(structure) - rows))
+
+
+def xi_size(level: str, structure: tuple[int, ...] | SpatialStructure) -> int:
+    """Entries of a level's null-space velocity xi_dot: one per coordinate of the level (eq 15,
+    17), except at the task level of a spatial robot, whose self-motion is in joint space
+    (``rlplan.model.reactionless_task_rates``): one per joint."""
+    if level == "task" and isinstance(structure, SpatialStructure):
+        return sum(structure)
+    return len(coordinate_names(level, structure))

@@ -17,11 +17,13 @@ from .model import (
     expressions,
     kinematics_of,
     partitioned_rates,
+    reactionless_task_rates,
     singularity_index,
     split_base,
     structure_tag,
     velocity_terms,
 )
+from . import planar as planar_kinematics
 from .spatial_robot import SpatialStructure
 
 #: steps per generated integration chunk; longer runs call a chunk repeatedly
@@ -120,7 +122,17 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
 
     planners = {"joint": rate_function(f"{tag}_joint_rate", ex.Htilde_bm, mask_j, n)}
-    if ex.Htilde_bh is not None and N == n:
+    if kin is not planar_kinematics:
+        # in 3-D the rows of a redundant robot's Htilde_bh do not exist (J_g is wide), and a
+        # hand's attitude has no coordinates whose rates are omega: the twist coordinates are
+        # prescribed in joint space instead, with the self-motion xi_dot in joint space (n)
+        # (n)
+        u, xi = ca.SX.sym("u", N), ca.SX.sym("xi_dot", n)
+        phi_dot, S_task = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, u, xi)
+        qdot_task = kin.configuration_rate(q, ca.vertcat(base_rates(ex.H, phi_dot), phi_dot))
+        planners["task"] = _fn(f"{tag}_task_rate", {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask_t, p)},
+                               {"qdot": qdot_task, "S": S_task})
+    elif ex.Htilde_bh is not None and N == n:
         planners["task"] = rate_function(f"{tag}_task_rate", ex.Htilde_bh, mask_t, N)
     for level, rate in planners.items():
         f[f"{level}_rate"] = rate
@@ -130,7 +142,9 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
 
     # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
-    if ex.Htilde_bh is not None:
+    if kin is not planar_kinematics:  # the task-level planner's own index, [J_g^i; Htilde_bm]
+        indices["S_task"] = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]
+    elif ex.Htilde_bh is not None:
         indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
     indices["S_J_g"] = abs_det_from_qr(ex.J_g_qr[1]) if ex.J_g_qr is not None else singularity_index(ex.J_g)
     indices["S_J_g_arms"] = ca.vertcat(*[singularity_index(block) for block in _arm_blocks(ex.J_g, structure)])

@@ -208,6 +208,36 @@ def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX) -> tuple[c
     return x_i + x_d + x_null, singularity_index(A_d)
 
 
+def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
+                            xi_dot: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Joint rates that give the prescribed end-effector twist coordinates and no base rotation
+    (eq 7, 15 for arms of any redundancy): A phi_dot = [u^i; 0] with A = [J_g^i; Htilde_bm].
+
+    ``mask`` is 1 at the prescribed twist coordinates (taking ``u``). Of the solutions, the one
+    nearest ``xi_dot`` (a joint-space velocity): phi_dot = A^+ [u^i; 0] + (E - A^+ A) xi_dot, the
+    null-space term being the self-motion the prescription leaves (n - m - rows degrees). The
+    rows not prescribed are zero in A = [diag(mask) J_g; Htilde_bm]; the columns of the
+    padding P = [diag(1 - mask); 0] make M = [A, P] full row rank, and with M^T = Q R,
+    A^+ b = Q_n R^-T b and A^+ A = Q_n Q_n^T (Q_n the first n rows of Q), one generated
+    function for every partition and no squared condition number. Returns
+    (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14).
+    """
+    n, rows = J_g.shape[1], Htilde_bm.shape[0]
+    A = ca.vertcat(ca.diag(mask) @ J_g, Htilde_bm)
+    padding = ca.vertcat(ca.diag(1 - mask), ca.SX.zeros(rows, mask.shape[0]))
+    M_T = ca.horzcat(A, padding).T
+    if M_T.shape[0] < M_T.shape[1]:  # fewer joints than reactionless rows: S = 0, nothing can be prescribed
+        M_T = ca.vertcat(M_T, ca.SX.zeros(M_T.shape[1] - M_T.shape[0], M_T.shape[1]))
+    Q, R = ca.qr(M_T)
+    Q_n = Q[:n, :]
+    phi_dot = Q_n @ ca.solve(R.T, ca.vertcat(mask * u, ca.SX.zeros(rows)))
+    phi_dot = phi_dot + xi_dot - Q_n @ (Q_n.T @ xi_dot)
+    # the solve loses digits with A's conditioning near a singularity; the projection onto
+    # null(Htilde_bm) keeps the motion reactionless to rounding whatever the conditioning
+    phi_dot = phi_dot - Htilde_bm.T @ ca.solve(Htilde_bm @ Htilde_bm.T, Htilde_bm @ phi_dot)
+    return phi_dot, abs_det_from_qr(R)
+
+
 def base_rates(H: ca.SX, phi_dot: ca.SX) -> ca.SX:
     """Base twist from zero total momentum: H_b v_b + H_bm phi_dot = 0 (eq 1, free floating)."""
     b = H.shape[0] - phi_dot.shape[0]  # the base's share of v: 3 in the plane, 6 in 3-D

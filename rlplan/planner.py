@@ -25,14 +25,23 @@ import numpy as np
 
 from .backend import Backend
 from .calls import buffered, map_columns, schedule, with_tail
-from .coordinates import coordinate_index, coordinate_names, mask_of
+from .coordinates import coordinate_index, coordinate_names, mask_of, xi_size
 from .errors import PlanError, ScenarioError
 from .integration import DOPRI5
 from .model import kinematics_of
 from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop, norms
 from .profiles import Knot, PiecewiseQuintic
+from .rotations import left_jacobian, log_map
+from .spatial_robot import SpatialStructure
 
 MATRIX = {"task": "Htilde_bh^d", "joint": "Htilde_bm^d"}
+
+
+def matrix_name(level: str, structure) -> str:
+    """The matrix whose singularity index S stops a segment of this level (eq 14)."""
+    if level == "task" and isinstance(structure, SpatialStructure):
+        return "[J_g^i; Htilde_bm]"
+    return MATRIX[level]
 
 
 @dataclass(frozen=True)
@@ -57,10 +66,18 @@ class SegmentSpec:
           start value); end_velocity : their end velocities (default 0)
     start_velocity : start velocities (default: the actual velocity at the segment start)
     via : intermediate points (eq 16); xi_dot : null-space velocity, a function of time from the
-          segment start returning one value per coordinate of the level (eq 15, 17), or None
+          segment start returning one value per coordinate of the level (eq 15, 17), or None;
+          at the task level of a spatial robot one value per joint (its self-motion,
+          ``rlplan.model.reactionless_task_rates``)
     profiles : optional {coordinate: profile} replacing the quintics of those coordinates; a
           profile has ``evaluate(t) -> (x, xdot, xddot)`` with t from the segment start (the
           optimal planner passes its own joint trajectories this way)
+
+    A spatial hand's orientation coordinates (``ee1.rx`` .. ``ee1.rz``) are those of the rotation
+    vector r of R(t) R(0)^T in the world frame: ``end`` and via positions are r, their velocities
+    rdot, and the hand turns at omega = J_l(r) rdot (``rlplan.rotations.left_jacobian``), so with
+    all three prescribed it follows R(t) = exp([r(t)]x) R(0) exactly; a start velocity is omega
+    (J_l(0) = E). ``attitude_knot`` turns a goal attitude and angular velocity into (r, rdot).
     """
 
     level: str
@@ -106,7 +123,26 @@ def _coordinates(level: str, backend: Backend, q: np.ndarray, qdot: np.ndarray, 
         base = kin.BASE_CONFIGURATION_DOF
         return q[base:].copy(), qdot[base:].copy()
     out = dict(zip(backend["observe"].name_out(), buffered(backend, "observe")(q, kin.velocity_of_rate(q, qdot), p)))
-    return out["x_h"].ravel(), out["xdot_h"].ravel()
+    x_h, xdot_h = out["x_h"].ravel(), out["xdot_h"].ravel()
+    if kin.POSE_DIM != kin.TASK_DIM:  # a 3-D pose: its position, and r = 0 (the attitude against itself)
+        poses = x_h.reshape(-1, kin.POSE_DIM)
+        x_h = np.hstack([poses[:, : kin.LINEAR_DIM], np.zeros((len(poses), kin.ANGULAR_DIM))]).ravel()
+    return x_h, xdot_h
+
+
+def attitude_knot(R_start: np.ndarray, R_goal: np.ndarray, omega_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r, rdot) of a spatial hand's orientation coordinates that reach attitude ``R_goal``
+    turning at ``omega_goal`` (world frame), from ``R_start`` at the segment's start."""
+    r = log_map(np.asarray(R_goal, float) @ np.asarray(R_start, float).T)
+    return r, np.linalg.solve(left_jacobian(r), np.asarray(omega_goal, float))
+
+
+def _attitude_columns(level: str, structure) -> tuple[int, ...]:
+    """The first orientation column of each hand at a spatial task level (none otherwise)."""
+    kin = kinematics_of(structure)
+    if level != "task" or kin.POSE_DIM == kin.TASK_DIM:
+        return ()
+    return tuple(k * kin.TASK_DIM + kin.LINEAR_DIM for k in range(len(structure)))
 
 
 def _profiles(spec: SegmentSpec, structure, x0, xdot0, field_name: str) -> dict[int, PiecewiseQuintic]:
@@ -200,33 +236,40 @@ def _quintic_rates(edges: np.ndarray, coefficients: np.ndarray, t: np.ndarray, d
     return out
 
 
-def _inputs(profiles, xi_dot: XiDot | None, size: int, t: np.ndarray, derivative: bool = False,
-            groups=None) -> np.ndarray:
-    """w = [u; xi_dot] at times t from the segment start, (len(t), 2*size); its rate when ``derivative``.
-    ``groups``: ``_quintic_groups(profiles)`` when already known."""
-    w = np.zeros((len(t), 2 * size))
+def _inputs(profiles, xi_dot: XiDot | None, sizes: tuple[int, int], t: np.ndarray, groups=None,
+            attitude: tuple[int, ...] = ()) -> np.ndarray:
+    """w = [u; xi_dot] at times t from the segment start, (len(t), sum(sizes)), ``sizes`` the
+    lengths of u and xi_dot. ``groups``: ``_quintic_groups(profiles)`` when already known;
+    ``attitude``: the first orientation columns of spatial hands, whose rdot becomes omega."""
+    size, xi_entries = sizes
+    w = np.zeros((len(t), size + xi_entries))
     tables, others = groups or _quintic_groups(profiles)
     for columns, edges, coefficients in tables:
-        w[:, columns] = _quintic_rates(edges, coefficients, t, derivative).T
+        w[:, columns] = _quintic_rates(edges, coefficients, t, False).T
     for i, profile in others.items():
-        w[:, i] = profile.evaluate(t)[2 if derivative else 1]
+        w[:, i] = profile.evaluate(t)[1]
+    for first in attitude:
+        columns = [i for i in range(first, first + 3) if i in profiles]
+        if columns:
+            # omega = J_l(r) rdot, the coordinates not prescribed held at r = 0, rdot = 0
+            r, rdot = np.zeros((len(t), 3)), np.zeros((len(t), 3))
+            for i in columns:
+                r[:, i - first] = profiles[i].evaluate(t)[0]
+                rdot[:, i - first] = w[:, i]
+            w[:, first : first + 3] = np.einsum("tij,tj->ti", left_jacobian(r), rdot)
     if xi_dot is not None:
-        if derivative:  # xi_dot is any user function: central differences, accurate to ~1e-10
-            delta = 1e-5
-            w[:, size:] = (_xi(xi_dot, t + delta, size) - _xi(xi_dot, t - delta, size)) / (2 * delta)
-        else:
-            w[:, size:] = _xi(xi_dot, t, size)
+        w[:, size:] = _xi(xi_dot, t, xi_entries)
     return w
 
 
 Inputs = Callable[[np.ndarray], np.ndarray]
 
 
-def _segment_inputs(profiles, xi_dot: XiDot | None, size: int) -> Inputs:
+def _segment_inputs(profiles, xi_dot: XiDot | None, sizes: tuple[int, int], attitude: tuple[int, ...] = ()) -> Inputs:
     """``_inputs`` of one segment as a function of the times alone, its quintics tabulated once
     (a segment evaluates its inputs at its start, at the stage times and on the output grid)."""
     groups = _quintic_groups(profiles)
-    return lambda t: _inputs(profiles, xi_dot, size, t, groups=groups)
+    return lambda t: _inputs(profiles, xi_dot, sizes, t, groups=groups, attitude=attitude)
 
 
 @dataclass(frozen=True)
@@ -253,12 +296,11 @@ def _integrate(backend: Backend, level: str, q0, inputs: Inputs, mask, p, t0, t1
     first step whose S falls to the threshold (singular) or whose error estimate exceeds the
     tolerance (inaccurate); ``bad`` indexes that step's end point.
     """
-    size = len(mask)
     h = (t1 - t0) / steps
     t = t0 + h * np.arange(steps + 1)
     stage = DOPRI5.sample_times()
     w_stage = inputs((t[:-1, None] + h * stage[None, :]).ravel())
-    W = w_stage.reshape(steps, len(stage) * 2 * size).T  # column j: step j's stage inputs, stage after stage
+    W = w_stage.reshape(steps, len(stage) * w_stage.shape[1]).T  # column j: step j's stage inputs, stage after stage
     C = np.concatenate([mask, p])
     chunks = {call.f.size2_in(2): call for call in with_tail(backend, f"{level}_chunk")}
     k, S0 = (x.ravel() for x in buffered(backend, f"{level}_rate")(q0, inputs(t[:1])[0], C))
@@ -336,12 +378,8 @@ def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: Pla
     if spec.level not in MATRIX:
         raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
     kin = kinematics_of(structure)
-    if spec.level == "task" and kin.POSE_DIM != kin.TASK_DIM:
-        # the task-level profiles are quintics of pose coordinates whose rates are the twist;
-        # a 3-D attitude has no such coordinates (its rate is omega, not a derivative)
-        raise ScenarioError(f"{field_name}.level", "the task level is planar only so far; plan this spatial "
-                                                   "robot with level = \"joint\"")
-    if spec.level == "task" and any(count != kin.TASK_DIM for count in structure):
+    # in 3-D the task level is planned in joint space (any arms); in the plane through Htilde_bh
+    if spec.level == "task" and kin.POSE_DIM == kin.TASK_DIM and any(count != kin.TASK_DIM for count in structure):
         raise ScenarioError(f"{field_name}.level", f"task level needs {kin.TASK_DIM} joints per arm (J_g square); "
                                                    f"this robot has {structure}: use level = \"joint\"")
     if not (isinstance(spec.duration, (int, float)) and math.isfinite(spec.duration) and spec.duration > 0):
@@ -391,7 +429,8 @@ def plan_segments(
         if progress is not None:
             total = sum(seg.duration for seg in segments)
             report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
-        inputs = _segment_inputs(profiles, spec.xi_dot, len(mask))
+        inputs = _segment_inputs(profiles, spec.xi_dot, (len(mask), xi_size(spec.level, structure)),
+                                 _attitude_columns(spec.level, structure))
         run = _integrate_adaptive(backend, spec.level, q, inputs, mask, p, spec.duration,
                                   math.ceil(base_steps / per_step), options, report, spec.duration / base_steps)
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1
@@ -404,11 +443,11 @@ def plan_segments(
         records.append(SegmentRecord(spec.level, tuple(spec.independent), t_offset, t_offset + end_time))
         if run.bad is not None:
             if stop_here is not None:
-                stop = Stop(SINGULAR, float(stop_here[1] + t_offset), stop_here[2], stop_here[3], MATRIX[spec.level], s)
+                stop = Stop(SINGULAR, float(stop_here[1] + t_offset), stop_here[2], stop_here[3], matrix_name(spec.level, structure), s)
             else:
                 at = max(last, 0)
                 stop = Stop(run.reason, float(run.t[run.bad] + t_offset), run.q[at].copy(),
-                            float(run.S[run.bad]) if np.isfinite(run.S[run.bad]) else 0.0, MATRIX[spec.level], s)
+                            float(run.S[run.bad]) if np.isfinite(run.S[run.bad]) else 0.0, matrix_name(spec.level, structure), s)
             break
         q, qdot = pieces[-1][2][-1], pieces[-1][3][-1]
         t_offset += spec.duration

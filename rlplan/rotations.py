@@ -10,6 +10,7 @@ Every function works on SX, MX and DM (and on NumPy arrays, which CasADi convert
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 
 def skew(a) -> ca.SX:
@@ -70,3 +71,55 @@ def rotation_rows(R) -> list:
 def matrix_from_rows(values) -> ca.SX:
     """The 3 x 3 matrix of 9 entries given row by row (inverse of ``rotation_rows``)."""
     return ca.vertcat(*[ca.horzcat(*[values[3 * i + j] for j in range(3)]) for i in range(3)])
+
+
+# NumPy, for the planners' attitude profiles (rotation vectors r, R = exp([r]x))
+
+def exp_map(r: np.ndarray) -> np.ndarray:
+    """R = exp([r]x) (Rodrigues) of rotation vectors r, (..., 3) -> (..., 3, 3)."""
+    r = np.asarray(r, dtype=float)
+    theta = np.linalg.norm(r, axis=-1)[..., None, None]
+    K = _skew_np(r)
+    small = theta < 1e-6  # the series' next terms are below 1e-18 there
+    a = np.where(small, 1 - theta**2 / 6, np.sin(theta) / np.where(small, 1, theta))
+    b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / np.where(small, 1, theta) ** 2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def log_map(R: np.ndarray) -> np.ndarray:
+    """The rotation vector r (angle below pi) with exp([r]x) = R, of one 3 x 3 rotation matrix.
+
+    From the skew part (sin(angle) times the axis) and the trace (cos(angle)) through atan2,
+    accurate at every angle but a half turn, where the axis comes from R + I instead."""
+    R = np.asarray(R, dtype=float)
+    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s, c = np.linalg.norm(w), 0.5 * (np.trace(R) - 1)
+    angle = np.arctan2(s, c)
+    if s < 1e-12 and c > 0:
+        return w
+    if c < -0.999999:  # near a half turn: the axis is the dominant column of R + I
+        B = R + np.eye(3)
+        axis = B[:, int(np.argmax(np.linalg.norm(B, axis=0)))]
+        axis = axis / np.linalg.norm(axis)
+        return angle * (axis if axis @ w >= 0 else -axis)
+    return angle / s * w
+
+
+def left_jacobian(r: np.ndarray) -> np.ndarray:
+    """J_l(r), (..., 3) -> (..., 3, 3): the world-frame angular velocity of R = exp([r]x) R_0
+    (R_0 fixed) is omega = J_l(r) rdot; J_l = E + (1 - cos t)/t^2 [r]x + (t - sin t)/t^3 [r]x^2."""
+    r = np.asarray(r, dtype=float)
+    theta = np.linalg.norm(r, axis=-1)[..., None, None]
+    K = _skew_np(r)
+    small = theta < 1e-5
+    safe = np.where(small, 1, theta)
+    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / safe**2)
+    b = np.where(small, 1 / 6 - theta**2 / 120, (theta - np.sin(theta)) / safe**3)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _skew_np(r: np.ndarray) -> np.ndarray:
+    out = np.zeros(r.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    return out

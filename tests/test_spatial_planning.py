@@ -14,7 +14,7 @@ import pytest
 from rlplan import spatial
 from rlplan.capture import dependent_joints
 from rlplan.coordinates import coordinate_names
-from rlplan.errors import PlanError, ScenarioError
+from rlplan.errors import PlanError
 from rlplan.planner import PlannerOptions, SegmentSpec, plan_segments
 from rlplan.simulator import SimulationOptions, simulate_free, simulate_plan
 
@@ -132,13 +132,6 @@ def test_torque_free_spatial_motion_conserves_momentum_and_energy_while_the_base
     R0, R1 = (np.asarray(spatial.rotation_matrix(q[3:7])) for q in (sim.q[0], -sim.q[-1]))
     angle = np.arccos(np.clip((np.trace(R1 @ R0.T) - 1) / 2, -1, 1))
     assert m.attitude_drift > 0.02 and abs(m.attitude_drift - angle) <= 1e-7
-
-
-def test_the_spatial_task_level_is_refused_with_the_joint_level_named(spatial_backend, shipped):
-    spec = SegmentSpec("task", 1.0, ("ee1.x",), {"ee1.x": 1.0})
-    with pytest.raises(ScenarioError) as info:
-        plan_segments(spatial_backend, shipped.robot.parameters(), shipped.q0, (spec,))
-    assert info.value.field == "segments[0].level" and 'level = "joint"' in info.value.reason
 
 
 def test_a_planar_sized_start_is_refused_for_the_spatial_robot(spatial_backend, shipped):
