@@ -275,6 +275,10 @@ def spatial_velocities(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
 # the capture planner
 
 
+#: the capture NLP's objectives
+OBJECTIVES = ("smooth", "energy")
+
+
 @dataclass(frozen=True)
 class CaptureOptions:
     """intervals : collocation intervals N; degree : Gauss-Legendre points per interval (order
@@ -282,7 +286,9 @@ class CaptureOptions:
     times its start value; clearance : m between the links' surfaces and the object's and
     base's boxes; link_radius : m; tip_exclusion : m of each hand's end that may approach the
     object; dt : s, the verified plan's output step; max_time : IPOPT's wall-time limit (s);
-    tolerance : IPOPT's; verbose : IPOPT's iteration log."""
+    tolerance : IPOPT's; verbose : IPOPT's iteration log; objective : "energy" (∫ τᵀτ dt, τ
+    from the free-floating inverse dynamics at the collocation points, solved from the smooth
+    optimum) or "smooth" (∫ |w_dot|² dt alone, that first solve)."""
 
     intervals: int = 8
     degree: int = 3
@@ -294,8 +300,11 @@ class CaptureOptions:
     max_time: float = 600.0
     tolerance: float = 1e-8
     verbose: bool = False
+    objective: str = "energy"
 
     def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise ScenarioError("capture.objective", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         check_integer(self, "capture", "intervals", 2, 200)
         check_integer(self, "capture", "degree", 1, 9)
         check_non_negative(self, "capture", ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"))
@@ -330,6 +339,9 @@ class CaptureResult:
     redundancy: Redundancy
     #: the NLP's nodes: times (N+1,), and (N+1, n) joint angles, null-space inputs w and their rates
     nodes: tuple = ()
+    #: the solves, in order: {objective, status, iterations, seconds, energy (the NLP's quadrature
+    #: of ∫ τᵀτ dt at that solve's optimum, with the energy objective)}
+    stages: tuple = ()
 
     def describe(self) -> str:
         if self.success or self.plan is not None:
@@ -340,6 +352,10 @@ class CaptureResult:
         worst = "; ".join(f"{name} by {worst:.3g} at {where}" for name, worst, where in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 
+
+#: weight of the smooth objective (relative to its value at the smooth optimum) beside the
+#: energy (relative likewise) in the energy solve
+ENERGY_SMOOTHING = 1e-3
 
 #: the p of the hands' box rows (``_box_norm``)
 HAND_NORM = 40
@@ -408,6 +424,7 @@ class _Transcription:
     node: ca.Function  # (phi, object centre, object rotation) -> margins
     capture: ca.Function  # (phi, w) -> capture rows, alignment
     node_names: tuple[str, ...]
+    torque: ca.Function  # (phi, w, w_dot) -> tau, the inverse dynamics of the path there
 
 
 def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float, target) -> _Transcription:
@@ -462,7 +479,76 @@ def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float,
         rows += [pose[P][:3] - pose_goal[P][:3], orientation_error(R, R_goal), h * (twist[V] - twist_goal[V])]
         alignment.append(ca.trace(R_goal.T @ R))
     capture_ = ca.Function("capture_capture", [phi, w], [ca.vertcat(*rows), ca.vertcat(*alignment)], {"cse": True})
-    return _Transcription(rate, node, capture_, tuple(names))
+
+    # the joint torques along the path: phi_ddot = d/dt (P(phi) w) = (dP w / dphi) phi_dot + P w_dot
+    w_dot = ca.SX.sym("w_dot", phi.numel())
+    phi_ddot = ca.jtimes(phi_dot, phi, phi_dot) + ca.jtimes(phi_dot, w, w_dot)
+    tau = symbolic["inverse_dynamics"](q, v, phi_ddot, p)[0]
+    torque = ca.Function("capture_torque", [phi, w, w_dot], [tau], ["phi", "w", "w_dot"], ["tau"], {"cse": True})
+    return _Transcription(rate, node, capture_, tuple(names), torque)
+
+
+def _solve(solver: ca.Function, arguments: dict) -> tuple[dict, dict, float]:
+    """(solution, stats, seconds) of one IPOPT run; Ctrl-C ends it and is raised after it."""
+    import time as _time
+
+    started = _time.perf_counter()
+    with _interrupts_recorded() as interrupted:
+        solution = solver(**arguments)
+    if interrupted:
+        raise KeyboardInterrupt
+    return solution, dict(solver.stats()), _time.perf_counter() - started
+
+
+def _energy_solver(t: _Transcription, path, x: ca.MX, g: ca.MX, smooth: ca.Function, start,
+                   settings: dict) -> tuple[ca.Function, ca.Function]:
+    """IPOPT on ∫ τᵀτ dt / (its value at ``start``) + ENERGY_SMOOTHING x the smooth solver's
+    objective, under the same constraints.
+
+    The energy is the collocation quadrature of |τ|² at the points ``path`` holds; each point's
+    z = [phi; w; w_dot] is linear in x (z = L x), so its gradient and Hessian are L^T g and
+    L^T H L of the point's own: SX functions of a point (its exact Hessian, 2.5 million
+    instructions), mapped over the points, and the Hessian's sum assembled by an SX function of
+    the blocks. The Gauss-Newton Hessian 2 J^T J was tried: the torques are the residuals and are
+    not small, and IPOPT crept (124 iterations to 2 % above the optimum). Expanding the whole
+    NLP with the energy took 130 s and 12 GB. The constraints' derivatives are the smooth
+    solver's (its expanded SX), so no second expansion of the NLP is made. Returns the solver
+    and the energy quadrature as a function of x (N^2 m^2 s).
+    """
+    phis, ws, w_dots, weights = path
+    Z = ca.vertcat(*[ca.vertcat(a, b, c) for a, b, c in zip(phis, ws, w_dots)])
+    L = ca.sparsify(ca.evalf(ca.jacobian(Z, x)))  # constant: the points are linear in x
+    size, points = Z.numel() // len(phis), len(phis)
+    z = ca.SX.sym("z", size)
+    squared = ca.sumsqr(t.torque(z[: size // 3], z[size // 3 : 2 * size // 3], z[2 * size // 3 :]))
+    H_point, g_point = ca.hessian(squared, z)
+    # three functions: a call computes every output of its function, and the Hessian is 100
+    # times the value's work
+    Z_x = ca.reshape(L @ x, size, points)
+    values = ca.Function("capture_torque_squared", [z], [squared], {"cse": True}).map(points)(Z_x)
+    grads = ca.Function("capture_torque_squared_grad", [z], [g_point], {"cse": True}).map(points)(Z_x)
+    hessians = ca.Function("capture_torque_squared_hess", [z], [H_point], {"cse": True}).map(points)(Z_x)
+    weight = ca.DM(np.repeat(np.asarray(weights, dtype=float), size))
+    blocks = ca.SX.sym("blocks", size, size * points)
+    L_sx = ca.SX(L)
+    assembled = ca.triu(L_sx.T @ ca.diagcat(*[weights[i] * blocks[:, size * i : size * (i + 1)] for i in range(points)]) @ L_sx)
+    assemble = ca.Function("capture_energy_hessian", [blocks], [assembled], {"cse": True})
+    energy = ca.dot(ca.DM(weights), values.T)
+    scale = max(float(ca.Function("energy", [x], [energy])(start)), 1e-12)
+    p, lam_f, lam_g = ca.MX.sym("p", 0), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    f_smooth, grad_smooth = smooth.get_function("nlp_grad_f")(x, p)
+    f = energy / scale + ENERGY_SMOOTHING * f_smooth
+    grad = L.T @ (weight * ca.vec(grads)) / scale + ENERGY_SMOOTHING * grad_smooth
+    hess = smooth.get_function("nlp_hess_l")(x, p, ENERGY_SMOOTHING * lam_f, lam_g) + assemble(hessians) * (lam_f / scale)
+    derivatives = {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad], ["x", "p"], ["f", "grad_f_x"]),
+        "jac_g": smooth.get_function("nlp_jac_g"),
+        "hess_lag": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+    }
+    solver = ipopt("rlplan_capture_energy", {"x": x, "f": f, "g": g}, {
+        **settings, "expand": False, **derivatives,
+        "ipopt": {**settings["ipopt"], "warm_start_init_point": "yes", "mu_init": 1e-4}})
+    return solver, ca.Function("capture_energy", [x], [energy])
 
 
 def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, options: CaptureOptions = CaptureOptions()) -> CaptureResult:
@@ -499,6 +585,7 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     Y = ca.diag(ca.DM(unit)) @ nodes
     phis, ws, points = [], [], []  # every collocation point and node after the start
     cost, slopes, continuity = 0, [], []
+    path = ([], [], [], [])  # at the collocation points: phi, w, w_dot, quadrature weight
     for j in range(N):
         data = ca.horzcat(Y[n : 2 * n, j], h * Y[2 * n :, j], Y[n : 2 * n, j + 1], h * Y[2 * n :, j + 1])
         x = [Y[:n, j]] + [inner[:, DEGREE * j + i] for i in range(DEGREE)]
@@ -507,6 +594,8 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
             phis.append(x[r_]), ws.append(w_r), points.append(h * (j + tau[r_]))
             slopes.append(sum(C[i, r_] * x[i] for i in range(DEGREE + 1)))  # h phi_dot there, by the polynomial
             cost += h * B[r_] * ca.sumsqr(w_dot_r)  # exact: |w_dot|^2 has degree 4
+            for column, value in zip(path, (x[r_], w_r, w_dot_r, h * B[r_])):
+                column.append(value)
         continuity.append(sum(D[i] * x[i] for i in range(DEGREE + 1)) - Y[:n, j + 1])
         phis.append(Y[:n, j + 1]), ws.append(Y[n : 2 * n, j + 1]), points.append(h * (j + 1))
     rates = t.rate.map(len(phis))(ca.horzcat(*phis), ca.horzcat(*ws))[0]
@@ -554,25 +643,40 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     lbg[a:b], ubg[a:b] = 1.0, np.inf  # within a quarter turn: the orientation rows also vanish at a half turn
 
     scale = max(float(ca.Function("cost", [x], [cost])(x0)), 1e-3 * float(np.sum((goal - phi0) ** 2)) / T**3)
-    solver = ipopt("rlplan_capture", {"x": x, "f": cost / scale, "g": g}, {
-        "print_time": False, "expand": True, "ipopt": {
-            "print_level": 5 if options.verbose else 0, "max_wall_time": float(options.max_time), "tol": options.tolerance,
-            "max_iter": 3000, "linear_solver": "mumps", "sb": "yes"}})
+    settings = {"print_time": False, "expand": True, "ipopt": {
+        "print_level": 5 if options.verbose else 0, "max_wall_time": float(options.max_time), "tol": options.tolerance,
+        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes"}}
+    bounds = dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    solver = ipopt("rlplan_capture", {"x": x, "f": cost / scale, "g": g}, settings)
     setup_seconds = _time.perf_counter() - started
-    solve_started = _time.perf_counter()
-    with _interrupts_recorded() as interrupted:
-        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    if interrupted:
-        raise KeyboardInterrupt
-    solve_seconds = _time.perf_counter() - solve_started
-    stats = solver.stats()
+    solution, stats, solve_seconds = _solve(solver, dict(x0=x0, **bounds))
+    stages = [{"objective": "smooth", "status": str(stats.get("return_status", "unknown")),
+               "iterations": int(stats.get("iter_count", 0)), "seconds": solve_seconds}]
+    if options.objective == "energy" and stats.get("success", False):
+        # ∫ τᵀτ dt by the collocation quadrature, from the smooth optimum (a start that already
+        # meets every constraint); a trace of the smooth objective keeps w's rates determined
+        building = _time.perf_counter()
+        energy_solver, energy = _energy_solver(t, path, x, g, solver, solution["x"], settings)
+        setup_seconds += _time.perf_counter() - building
+        stages[0]["energy"] = float(energy(solution["x"]))
+        warm = dict(x0=solution["x"], lam_g0=solution["lam_g"], lam_x0=solution["lam_x"], **bounds)
+        second, second_stats, seconds = _solve(energy_solver, warm)
+        solve_seconds += seconds
+        stages.append({"objective": "energy", "status": str(second_stats.get("return_status", "unknown")),
+                       "iterations": int(second_stats.get("iter_count", 0)), "seconds": seconds,
+                       "energy": float(energy(second["x"]))})
+        if second_stats.get("success", False):  # else the smooth optimum stands, and the stages say why
+            solution, stats = second, second_stats
+    stats = {**stats, "iter_count": sum(stage["iterations"] for stage in stages)}
     X = np.asarray(solution["x"]).ravel()[: nodes.numel()].reshape(N + 1, 3 * n) * unit
     g_value = np.asarray(solution["g"]).ravel()
     excess = np.maximum(lbg - g_value, g_value - ubg)
     common = dict(iterations=int(stats.get("iter_count", 0)), solve_seconds=solve_seconds, setup_seconds=setup_seconds,
                   constraint_violation=float(max(excess.max(), 0.0)), intervals=N, redundancy=r,
-                  nodes=(times, X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]))
+                  nodes=(times, X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]), stages=tuple(stages))
     status = str(stats.get("return_status", "unknown"))
+    if len(stages) > 1 and stages[-1]["status"] != status:
+        status = f"{status}; the energy stage ended {stages[-1]['status']}, so this is the smooth optimum"
     if not stats.get("success", False):
         binding = []
         for name, (a, b) in span.items():
@@ -678,7 +782,8 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int) -> int:
 
     scenario = load_spatial_scenario(args.scenario, overrides=tuple(args.set or ()))
     backend = make_backend(scenario.robot.structure, args)
-    options = CaptureOptions(max_time=args.max_time, **({"intervals": args.intervals} if args.intervals else {}))
+    options = CaptureOptions(max_time=args.max_time, objective=args.objective,
+                             **({"intervals": args.intervals} if args.intervals else {}))
     result = capture_plan(scenario, backend, options)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.name}: capture failed: {result.describe()}")
@@ -687,7 +792,8 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int) -> int:
     metadata = {"scenario": scenario.name, "scenario_hash": scenario.hash, "backend": backend.kind}
     save_plan(result.plan, out / f"{scenario.name}-capture.npz", {**metadata, "capture": {
         "energy": result.energy, "capture_error": result.capture_error, "min_clearance": result.min_clearance,
-        "iterations": result.iterations, "solve_seconds": result.solve_seconds, "intervals": result.intervals}})
+        "iterations": result.iterations, "solve_seconds": result.solve_seconds, "intervals": result.intervals,
+        "stages": list(result.stages)}})
     sim = simulate_plan(backend, scenario.robot.parameters(), result.plan, SimulationOptions(law=args.law))
     arrays = {name: getattr(sim, name) for name in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
     save_arrays(out / f"{scenario.name}-capture-sim.npz", "simulation", arrays, {**metadata, "law": sim.law, "metrics": sim.metrics.as_dict()})

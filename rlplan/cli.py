@@ -435,6 +435,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/capture", help="output folder (default: results/capture)")
     p.add_argument("--intervals", type=int, help="collocation intervals (default 8)")
     p.add_argument("--max-time", type=float, default=600.0, help="IPOPT's wall-time limit, s (default 600)")
+    p.add_argument("--objective", choices=("energy", "smooth"), default="energy",
+                   help="energy: minimum ∫ τᵀτ dt, solved from the smooth optimum (default); smooth: minimum ∫ |w_dot|² dt alone, "
+                        "about half the time")
     p.add_argument("--law", choices=("pd", "computed_torque"), default="computed_torque",
                    help="tracking law of the simulation (default: computed_torque, inverse dynamics with eq 13 on the error; pd: eq 13 alone, stiff for light wrists)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")

@@ -1,8 +1,9 @@
 """The capture planner on the shipped spatial scenario: two 7-DOF arms capture a box tumbling
 about a non-principal axis, reactionlessly, verified by the exact planner and in simulation.
 
-One solve (about two minutes in process: building the NLP about one, IPOPT half a minute, the
-closing Gauss-Newton and the verification the rest) and one simulation serve every test. The
+One solve (about two and a half minutes in process: building the NLPs about one, IPOPT 40 s for
+the smooth solve and the minimum-energy one from it, the closing Gauss-Newton and the
+verification the rest) and one simulation serve every test. The
 simulation tracks by computed torque (inverse dynamics plus eq 13's PD on the error, the
 paper's future work 3): eq 13 alone is stiff for the 2 kg wrists (kd / I of 4.4e3 1/s) and
 takes more than ten minutes in process.
@@ -72,6 +73,24 @@ def test_the_simulated_capture_keeps_the_base_still_and_reaches_the_grapple_fram
     assert max(m.peak_torque) > 1e-2  # the arms do work
 
 
+def test_the_energy_stage_more_than_halves_the_energy_of_the_smooth_optimum(result):
+    smooth, energy = result.stages
+    assert smooth["objective"] == "smooth" and energy["objective"] == "energy"
+    assert smooth["status"] == energy["status"] == "Solve_Succeeded" and result.status == "Solve_Succeeded"
+    print(f"∫ τᵀτ dt: smooth optimum {smooth['energy']:.4g}, energy optimum {energy['energy']:.4g} (NLP quadrature), "
+          f"verified plan {result.energy:.4g} N^2 m^2 s; iterations {smooth['iterations']} + {energy['iterations']}")
+    assert energy["energy"] < 0.5 * smooth["energy"] and result.energy < 0.5 * smooth["energy"]
+    assert result.iterations == smooth["iterations"] + energy["iterations"]
+
+
+def test_the_nlp_torques_agree_with_the_inverse_dynamics_of_the_verified_plan(result):
+    """The NLP's ∫ τᵀτ dt (3 Gauss-Legendre points on each of 8 intervals, τ from the path's own
+    phi_ddot) against the trapezoid of the exact inverse dynamics on the verified plan's 10 ms
+    grid, whose last two nodes the closing Gauss-Newton moved: 5 % apart (measured 0.0394
+    against 0.0414)."""
+    assert abs(result.energy - result.stages[-1]["energy"]) <= 0.1 * result.energy
+
+
 def test_at_capture_each_tip_is_on_the_objects_face(result, shipped, spatial_backend):
     motion = tumble(shipped.object, shipped.capture_time)
     chain = np.asarray(spatial_backend["chain_points"](result.plan.q[-1], shipped.robot.parameters()))
@@ -91,20 +110,24 @@ def test_an_unknown_option_value_is_refused_by_name():
         capture.CaptureOptions(degree=0)
     with pytest.raises(ScenarioError, match="capture.clearance"):
         capture.CaptureOptions(clearance=-0.1)
+    with pytest.raises(ScenarioError, match="capture.objective"):
+        capture.CaptureOptions(objective="jerk")
 
 
 def test_the_capture_command_writes_plan_simulation_and_figures(result, tmp_path, monkeypatch, capsys):
     """``rlplan capture`` end to end, the NLP replaced by the fixture's solution (solved above)."""
     from rlplan import cli
-    from rlplan.results import load_plan
+    from rlplan.results import load_plan, plan_metadata
 
-    monkeypatch.setattr(capture, "capture_plan", lambda scenario, backend, options: result)
+    asked = []
+    monkeypatch.setattr(capture, "capture_plan", lambda scenario, backend, options: asked.append(options) or result)
     code = cli.main(["capture", "spatial", "--backend", "casadi", "--law", "computed_torque", "--out", str(tmp_path)])
-    assert code == 0
+    assert code == 0 and asked[0].objective == "energy"
     out = capsys.readouterr().out
     assert "max |omega_base|" in out and "capture errors" in out
     loaded = load_plan(tmp_path / "spatial-capture.npz")
     np.testing.assert_array_equal(loaded.q, result.plan.q)
+    assert [stage["objective"] for stage in plan_metadata(tmp_path / "spatial-capture.npz")["capture"]["stages"]] == ["smooth", "energy"]
     assert (tmp_path / "spatial-capture-sim.npz").exists()
     pngs = sorted(path.name for path in tmp_path.glob("*.png"))
     assert pngs == sorted(f"{name}.png" for name in ("capture_3d", "base_rate", "momentum", "torques_arm1", "torques_arm2",
