@@ -353,8 +353,8 @@ class CaptureResult:
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 
 
-#: weight of the smooth objective (relative to its value at the smooth optimum) beside the
-#: energy (relative likewise) in the energy solve
+#: weight of the smooth objective (divided by its value at the first guess, as in the smooth
+#: solve) beside the energy (divided by its value at the smooth optimum) in the energy solve
 ENERGY_SMOOTHING = 1e-3
 
 #: the p of the hands' box rows (``_box_norm``)
@@ -424,7 +424,7 @@ class _Transcription:
     node: ca.Function  # (phi, object centre, object rotation) -> margins
     capture: ca.Function  # (phi, w) -> capture rows, alignment
     node_names: tuple[str, ...]
-    torque: ca.Function  # (phi, w, w_dot) -> tau, the inverse dynamics of the path there
+    torque: ca.Function | None  # (phi, w, w_dot) -> tau, the inverse dynamics of the path there (energy objective)
 
 
 def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float, target) -> _Transcription:
@@ -480,12 +480,29 @@ def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float,
         alignment.append(ca.trace(R_goal.T @ R))
     capture_ = ca.Function("capture_capture", [phi, w], [ca.vertcat(*rows), ca.vertcat(*alignment)], {"cse": True})
 
-    # the joint torques along the path: phi_ddot = d/dt (P(phi) w) = (dP w / dphi) phi_dot + P w_dot
-    w_dot = ca.SX.sym("w_dot", phi.numel())
-    phi_ddot = ca.jtimes(phi_dot, phi, phi_dot) + ca.jtimes(phi_dot, w, w_dot)
-    tau = symbolic["inverse_dynamics"](q, v, phi_ddot, p)[0]
-    torque = ca.Function("capture_torque", [phi, w, w_dot], [tau], ["phi", "w", "w_dot"], ["tau"], {"cse": True})
+    torque = None
+    if options.objective == "energy":
+        # the joint torques along the path: phi_ddot = d/dt (P(phi) w) = (dP w / dphi) phi_dot + P w_dot
+        w_dot = ca.SX.sym("w_dot", phi.numel())
+        phi_ddot = ca.jtimes(phi_dot, phi, phi_dot) + ca.jtimes(phi_dot, w, w_dot)
+        tau = symbolic["inverse_dynamics"](q, v, phi_ddot, p)[0]
+        torque = ca.Function("capture_torque", [phi, w, w_dot], [tau], ["phi", "w", "w_dot"], ["tau"], {"cse": True})
     return _Transcription(rate, node, capture_, tuple(names), torque)
+
+
+def _stage(objective: str, stats: dict, seconds: float) -> dict:
+    """One solve's record in ``CaptureResult.stages``."""
+    return {"objective": objective, "status": str(stats.get("return_status", "unknown")), "success": bool(stats.get("success", False)),
+            "iterations": int(stats.get("iter_count", 0)), "seconds": seconds}
+
+
+def stages_status(stages: list[dict]) -> str:
+    """The result's status: the last successful solve's, saying so when a later one failed."""
+    last = stages[-1]
+    kept = next((stage for stage in reversed(stages) if stage["success"]), None)
+    if kept is None or kept is last:
+        return last["status"]
+    return f"{kept['status']}; the {last['objective']} stage ended {last['status']}, so this is the {kept['objective']} optimum"
 
 
 def _solve(solver: ca.Function, arguments: dict) -> tuple[dict, dict, float]:
@@ -501,7 +518,7 @@ def _solve(solver: ca.Function, arguments: dict) -> tuple[dict, dict, float]:
 
 
 def _energy_solver(t: _Transcription, path, x: ca.MX, g: ca.MX, smooth: ca.Function, start,
-                   settings: dict) -> tuple[ca.Function, ca.Function]:
+                   settings: dict) -> tuple[ca.Function, ca.Function, float]:
     """IPOPT on ∫ τᵀτ dt / (its value at ``start``) + ENERGY_SMOOTHING x the smooth solver's
     objective, under the same constraints.
 
@@ -512,8 +529,8 @@ def _energy_solver(t: _Transcription, path, x: ca.MX, g: ca.MX, smooth: ca.Funct
     the blocks. The Gauss-Newton Hessian 2 J^T J was tried: the torques are the residuals and are
     not small, and IPOPT crept (124 iterations to 2 % above the optimum). Expanding the whole
     NLP with the energy took 130 s and 12 GB. The constraints' derivatives are the smooth
-    solver's (its expanded SX), so no second expansion of the NLP is made. Returns the solver
-    and the energy quadrature as a function of x (N^2 m^2 s).
+    solver's (its expanded SX), so no second expansion of the NLP is made. Returns the solver,
+    the energy quadrature as a function of x (N^2 m^2 s) and its value at ``start``.
     """
     phis, ws, w_dots, weights = path
     Z = ca.vertcat(*[ca.vertcat(a, b, c) for a, b, c in zip(phis, ws, w_dots)])
@@ -533,11 +550,12 @@ def _energy_solver(t: _Transcription, path, x: ca.MX, g: ca.MX, smooth: ca.Funct
     L_sx = ca.SX(L)
     assembled = ca.triu(L_sx.T @ ca.diagcat(*[weights[i] * blocks[:, size * i : size * (i + 1)] for i in range(points)]) @ L_sx)
     assemble = ca.Function("capture_energy_hessian", [blocks], [assembled], {"cse": True})
-    energy = ca.dot(ca.DM(weights), values.T)
-    scale = max(float(ca.Function("energy", [x], [energy])(start)), 1e-12)
+    energy = ca.Function("capture_energy", [x], [ca.dot(ca.DM(weights), values.T)])
+    at_start = float(energy(start))
+    scale = max(at_start, 1e-12)
     p, lam_f, lam_g = ca.MX.sym("p", 0), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
     f_smooth, grad_smooth = smooth.get_function("nlp_grad_f")(x, p)
-    f = energy / scale + ENERGY_SMOOTHING * f_smooth
+    f = energy(x) / scale + ENERGY_SMOOTHING * f_smooth
     grad = L.T @ (weight * ca.vec(grads)) / scale + ENERGY_SMOOTHING * grad_smooth
     hess = smooth.get_function("nlp_hess_l")(x, p, ENERGY_SMOOTHING * lam_f, lam_g) + assemble(hessians) * (lam_f / scale)
     derivatives = {
@@ -548,7 +566,7 @@ def _energy_solver(t: _Transcription, path, x: ca.MX, g: ca.MX, smooth: ca.Funct
     solver = ipopt("rlplan_capture_energy", {"x": x, "f": f, "g": g}, {
         **settings, "expand": False, **derivatives,
         "ipopt": {**settings["ipopt"], "warm_start_init_point": "yes", "mu_init": 1e-4}})
-    return solver, ca.Function("capture_energy", [x], [energy])
+    return solver, energy, at_start
 
 
 def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, options: CaptureOptions = CaptureOptions()) -> CaptureResult:
@@ -556,7 +574,8 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
 
     Direct collocation (Gauss-Legendre, 3 points per interval) of phi_dot = (I - H̃⁺H̃) w, with
     w on the cubic Hermite of its nodes' values and rates; objective ∫ |w_dot|² dt (exact by
-    the same quadrature); at every node and collocation point S(H̃_bm) and the clearances above
+    the same quadrature), then with ``objective="energy"`` ∫ τᵀτ dt from that optimum
+    (``_energy_solver``; ``CaptureResult.stages`` holds both solves); at every node and collocation point S(H̃_bm) and the clearances above
     their margins; at T every hand on its grapple frame with its twist. Then the exact planner
     (eq 17 with error control, every joint in the null-space term) runs on the same w.
     """
@@ -650,22 +669,21 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     solver = ipopt("rlplan_capture", {"x": x, "f": cost / scale, "g": g}, settings)
     setup_seconds = _time.perf_counter() - started
     solution, stats, solve_seconds = _solve(solver, dict(x0=x0, **bounds))
-    stages = [{"objective": "smooth", "status": str(stats.get("return_status", "unknown")),
-               "iterations": int(stats.get("iter_count", 0)), "seconds": solve_seconds}]
+    stages = [_stage("smooth", stats, solve_seconds)]
     if options.objective == "energy" and stats.get("success", False):
         # ∫ τᵀτ dt by the collocation quadrature, from the smooth optimum (a start that already
-        # meets every constraint); a trace of the smooth objective keeps w's rates determined
+        # meets every constraint); a trace of the smooth objective keeps w's rates determined.
+        # Its multipliers belong to the smooth objective, of the same order (both are scaled
+        # to one at their start). IPOPT's wall-time limit holds for both solves together.
         building = _time.perf_counter()
-        energy_solver, energy = _energy_solver(t, path, x, g, solver, solution["x"], settings)
+        remaining = {**settings, "ipopt": {**settings["ipopt"], "max_wall_time": max(options.max_time - solve_seconds, 1e-3)}}
+        energy_solver, energy, stages[0]["energy"] = _energy_solver(t, path, x, g, solver, solution["x"], remaining)
         setup_seconds += _time.perf_counter() - building
-        stages[0]["energy"] = float(energy(solution["x"]))
         warm = dict(x0=solution["x"], lam_g0=solution["lam_g"], lam_x0=solution["lam_x"], **bounds)
         second, second_stats, seconds = _solve(energy_solver, warm)
         solve_seconds += seconds
-        stages.append({"objective": "energy", "status": str(second_stats.get("return_status", "unknown")),
-                       "iterations": int(second_stats.get("iter_count", 0)), "seconds": seconds,
-                       "energy": float(energy(second["x"]))})
-        if second_stats.get("success", False):  # else the smooth optimum stands, and the stages say why
+        stages.append({**_stage("energy", second_stats, seconds), "energy": float(energy(second["x"]))})
+        if stages[-1]["success"]:  # else the smooth optimum stands, and the stages say why
             solution, stats = second, second_stats
     stats = {**stats, "iter_count": sum(stage["iterations"] for stage in stages)}
     X = np.asarray(solution["x"]).ravel()[: nodes.numel()].reshape(N + 1, 3 * n) * unit
@@ -674,9 +692,7 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     common = dict(iterations=int(stats.get("iter_count", 0)), solve_seconds=solve_seconds, setup_seconds=setup_seconds,
                   constraint_violation=float(max(excess.max(), 0.0)), intervals=N, redundancy=r,
                   nodes=(times, X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]), stages=tuple(stages))
-    status = str(stats.get("return_status", "unknown"))
-    if len(stages) > 1 and stages[-1]["status"] != status:
-        status = f"{status}; the energy stage ended {stages[-1]['status']}, so this is the smooth optimum"
+    status = stages_status(stages)
     if not stats.get("success", False):
         binding = []
         for name, (a, b) in span.items():

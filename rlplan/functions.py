@@ -126,7 +126,6 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         # in 3-D the rows of a redundant robot's Htilde_bh do not exist (J_g is wide), and a
         # hand's attitude has no coordinates whose rates are omega: the twist coordinates are
         # prescribed in joint space instead, with the self-motion xi_dot in joint space (n)
-        # (n)
         u, xi = ca.SX.sym("u", N), ca.SX.sym("xi_dot", n)
         phi_dot, S_task = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, u, xi)
         qdot_task = kin.configuration_rate(q, ca.vertcat(base_rates(ex.H, phi_dot), phi_dot))
@@ -142,8 +141,8 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
 
     # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
-    if kin is not planar_kinematics:  # the task-level planner's own index, [J_g^i; Htilde_bm]
-        indices["S_task"] = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]
+    if kin is not planar_kinematics:  # the task-level planner's own index, of [J_g^i; Htilde_bm] (q, p, mask only)
+        indices["S_task"] = S_task
     elif ex.Htilde_bh is not None:
         indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
     indices["S_J_g"] = abs_det_from_qr(ex.J_g_qr[1]) if ex.J_g_qr is not None else singularity_index(ex.J_g)

@@ -223,12 +223,11 @@ def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
     (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14).
     """
     n, rows = J_g.shape[1], Htilde_bm.shape[0]
+    if n < rows:  # fewer joints than reactionless rows: only rest is reactionless, and S = 0
+        return ca.SX.zeros(n), ca.SX(0)
     A = ca.vertcat(ca.diag(mask) @ J_g, Htilde_bm)
     padding = ca.vertcat(ca.diag(1 - mask), ca.SX.zeros(rows, mask.shape[0]))
-    M_T = ca.horzcat(A, padding).T
-    if M_T.shape[0] < M_T.shape[1]:  # fewer joints than reactionless rows: S = 0, nothing can be prescribed
-        M_T = ca.vertcat(M_T, ca.SX.zeros(M_T.shape[1] - M_T.shape[0], M_T.shape[1]))
-    Q, R = ca.qr(M_T)
+    Q, R = ca.qr(ca.horzcat(A, padding).T)
     Q_n = Q[:n, :]
     phi_dot = Q_n @ ca.solve(R.T, ca.vertcat(mask * u, ca.SX.zeros(rows)))
     phi_dot = phi_dot + xi_dot - Q_n @ (Q_n.T @ xi_dot)

@@ -25,7 +25,8 @@ class Stop:
              exceeded the tolerance even at the finest step)
     time : s, the first point that failed; S : the index there (below the threshold, or the
     value where the error estimate failed); q : configuration at the last valid point, where
-    the plan ends; matrix : which matrix ("Htilde_bh^d" or "Htilde_bm^d")
+    the plan ends; matrix : which matrix ("Htilde_bh^d" or "Htilde_bm^d"; "[J_g^i; Htilde_bm]" at
+    the task level of a spatial robot)
     """
 
     reason: str

@@ -78,6 +78,7 @@ class SegmentSpec:
     rdot, and the hand turns at omega = J_l(r) rdot (``rlplan.rotations.left_jacobian``), so with
     all three prescribed it follows R(t) = exp([r(t)]x) R(0) exactly; a start velocity is omega
     (J_l(0) = E). ``attitude_knot`` turns a goal attitude and angular velocity into (r, rdot).
+    A hand's three are prescribed together or not at all, and a via point gives all three or none.
     """
 
     level: str
@@ -248,15 +249,10 @@ def _inputs(profiles, xi_dot: XiDot | None, sizes: tuple[int, int], t: np.ndarra
         w[:, columns] = _quintic_rates(edges, coefficients, t, False).T
     for i, profile in others.items():
         w[:, i] = profile.evaluate(t)[1]
-    for first in attitude:
-        columns = [i for i in range(first, first + 3) if i in profiles]
-        if columns:
-            # omega = J_l(r) rdot, the coordinates not prescribed held at r = 0, rdot = 0
-            r, rdot = np.zeros((len(t), 3)), np.zeros((len(t), 3))
-            for i in columns:
-                r[:, i - first] = profiles[i].evaluate(t)[0]
-                rdot[:, i - first] = w[:, i]
-            w[:, first : first + 3] = np.einsum("tij,tj->ti", left_jacobian(r), rdot)
+    for first in attitude:  # a hand's three orientation coordinates, all prescribed (validate_segment)
+        if first in profiles:
+            r = np.stack([profiles[i].evaluate(t)[0] for i in range(first, first + 3)], axis=1)
+            w[:, first : first + 3] = np.einsum("tij,tj->ti", left_jacobian(r), w[:, first : first + 3])
     if xi_dot is not None:
         w[:, size:] = _xi(xi_dot, t, xi_entries)
     return w
@@ -388,7 +384,15 @@ def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: Pla
     if steps > MAX_STEPS:
         raise ScenarioError(f"{field_name}.duration", f"{spec.duration:g} s at planner.dt = {options.dt:g} s is "
                                                       f"{steps:.3g} steps, more than {MAX_STEPS:,}")
-    mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+    mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+    for first in _attitude_columns(spec.level, structure):
+        names = coordinate_names(spec.level, structure)[first : first + 3]
+        whole = f"{', '.join(names)} are a hand's attitude path: give all three or none (a part of a rotation vector is no attitude)"
+        if 0 < mask[first : first + 3].sum() < 3:
+            raise ScenarioError(f"{field_name}.independent", whole)
+        for j, via in enumerate(spec.via):
+            if 0 < sum(name in via.position for name in names) < 3:
+                raise ScenarioError(f"{field_name}.via[{j}].position", whole)
     size = len(coordinate_names(spec.level, structure))
     _profiles(spec, structure, np.zeros(size), np.zeros(size), field_name)
 

@@ -89,17 +89,18 @@ def exp_map(r: np.ndarray) -> np.ndarray:
 def log_map(R: np.ndarray) -> np.ndarray:
     """The rotation vector r (angle below pi) with exp([r]x) = R, of one 3 x 3 rotation matrix.
 
-    From the skew part (sin(angle) times the axis) and the trace (cos(angle)) through atan2,
-    accurate at every angle but a half turn, where the axis comes from R + I instead."""
+    From the skew part (sin(angle) times the axis) and the trace (cos(angle)) through atan2;
+    near a half turn, where the skew part vanishes, the axis comes from the symmetric part
+    (R + R^T)/2 - cos(angle) E = (1 - cos(angle)) a a^T and its sign from the skew part."""
     R = np.asarray(R, dtype=float)
     w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     s, c = np.linalg.norm(w), 0.5 * (np.trace(R) - 1)
     angle = np.arctan2(s, c)
     if s < 1e-12 and c > 0:
         return w
-    if c < -0.999999:  # near a half turn: the axis is the dominant column of R + I
-        B = R + np.eye(3)
-        axis = B[:, int(np.argmax(np.linalg.norm(B, axis=0)))]
+    if c < -0.999:  # near a half turn: the dominant column of a a^T, its sign from the skew part
+        B = 0.5 * (R + R.T) - c * np.eye(3)
+        axis = B[:, int(np.argmax(np.diag(B)))]
         axis = axis / np.linalg.norm(axis)
         return angle * (axis if axis @ w >= 0 else -axis)
     return angle / s * w

@@ -36,8 +36,9 @@ BUILTIN = ("paper",)
 #: shipped spatial scenarios (``load_spatial_scenario``)
 SPATIAL_BUILTIN = ("spatial",)
 ROBOT_KINDS = ("planar", "spatial")
-SPATIAL_NOT_PLANNED = ("a spatial robot has a model (load_robot, rlplan codegen) and scenarios (load_spatial_scenario) "
-                       "but no planner or simulator yet (issue 9); only planar scenarios are planned")
+SPATIAL_NOT_PLANNED = ("a spatial robot's scenario is read with load_spatial_scenario (a tumbling object and a capture "
+                       "time, planned by `rlplan capture`); its segments are planned through the Python API "
+                       "(rlplan.planner.plan_segments); this reader takes planar scenarios")
 TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "control", "segments", "cases", "case"}
 
 

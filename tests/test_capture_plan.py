@@ -76,11 +76,21 @@ def test_the_simulated_capture_keeps_the_base_still_and_reaches_the_grapple_fram
 def test_the_energy_stage_more_than_halves_the_energy_of_the_smooth_optimum(result):
     smooth, energy = result.stages
     assert smooth["objective"] == "smooth" and energy["objective"] == "energy"
-    assert smooth["status"] == energy["status"] == "Solve_Succeeded" and result.status == "Solve_Succeeded"
+    assert smooth["status"] == energy["status"] == "Solve_Succeeded" and smooth["success"] and energy["success"]
+    assert result.status == "Solve_Succeeded"
     print(f"∫ τᵀτ dt: smooth optimum {smooth['energy']:.4g}, energy optimum {energy['energy']:.4g} (NLP quadrature), "
           f"verified plan {result.energy:.4g} N^2 m^2 s; iterations {smooth['iterations']} + {energy['iterations']}")
     assert energy["energy"] < 0.5 * smooth["energy"] and result.energy < 0.5 * smooth["energy"]
     assert result.iterations == smooth["iterations"] + energy["iterations"]
+
+
+def test_a_failed_energy_stage_leaves_the_smooth_optimum_and_says_so():
+    smooth = {"objective": "smooth", "status": "Solve_Succeeded", "success": True}
+    failed = {"objective": "energy", "status": "Maximum_WallTime_Exceeded", "success": False}
+    assert capture.stages_status([smooth, {**failed, "status": "Solve_Succeeded", "success": True}]) == "Solve_Succeeded"
+    assert capture.stages_status([smooth, failed]) == \
+        "Solve_Succeeded; the energy stage ended Maximum_WallTime_Exceeded, so this is the smooth optimum"
+    assert capture.stages_status([{**failed, "objective": "smooth"}]) == "Maximum_WallTime_Exceeded"
 
 
 def test_the_nlp_torques_agree_with_the_inverse_dynamics_of_the_verified_plan(result):

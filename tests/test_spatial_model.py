@@ -113,6 +113,48 @@ def test_paper_robot_through_the_spatial_path_gives_the_task_rows(paper):
     np.testing.assert_allclose(rows["Htilde_bh"] @ J_g, rows["Htilde_bm"], rtol=0, atol=1e-9 * np.abs(rows["Htilde_bm"]).max())
 
 
+def test_the_papers_plan_is_the_same_plan_through_the_spatial_path(paper, paper_backend):
+    """III-B planned by the planar planner, every 100th point taken into the spatial model of the
+    same robot: the joint rates are reactionless for all three rows of the spatial Htilde_bm,
+    the spatial momentum balance gives the plan's own base twist, the spatial end-effector
+    twists are the plan's and the spatial inverse dynamics its torques, each to 1e-12 of its
+    scale over the plan. (The spatial planners cannot re-plan it themselves: the out-of-plane rows of a
+    planar robot's Htilde_bm vanish, so every dependent block is rank-deficient there.)"""
+    from rlplan.planner import plan_segments
+
+    p = paper.robot.parameters()
+    plan = plan_segments(paper_backend, p, paper.q0, paper.segments, paper.planner)
+    assert plan.ok and len(plan.t) == 12001
+    spatial = from_planar(paper.robot)
+    b, ps = in_process(spatial.structure), spatial.parameters()
+    planar_b = in_process(paper.robot.structure)
+    pairs = {name: ([], []) for name in ("reactionless rows", "base twist", "end-effector twists", "torques")}
+    momentum_scale = 0.0  # |Htilde_bm| |phi_dot|: what the reactionless rows are small against
+    for i in range(0, len(plan.t), 100):
+        qs, vs = spatial_state_of_planar(plan.q[i], plan.qdot[i])
+        phi_dot = vs[6:]
+        rows = evaluate(b, "reaction_rows", q=qs, p=ps)["Htilde_bm"]
+        momentum_scale = max(momentum_scale, np.linalg.norm(rows) * np.linalg.norm(phi_dot))
+        checks = {
+            "reactionless rows": (rows @ phi_dot, np.zeros(3)),
+            "base twist": (zero_momentum_velocity(b, ps, qs, phi_dot)[:6], vs[:6]),
+            "end-effector twists": (evaluate(b, "observe", q=qs, v=vs, p=ps)["xdot_h"].reshape(-1, 6)[:, PLANAR_TWIST].ravel(),
+                                    plan.xdot_h[i]),
+            "torques": (evaluate(b, "inverse_dynamics", q=qs, v=vs, phi_ddot=plan.qddot[i, 3:], p=ps)["tau"].ravel(),
+                        evaluate(planar_b, "inverse_dynamics", q=plan.q[i], v=plan.qdot[i], phi_ddot=plan.qddot[i, 3:], p=p)["tau"].ravel()),
+        }
+        for name, (actual, expected) in checks.items():
+            pairs[name][0].append(actual), pairs[name][1].append(expected)
+    worst = {}
+    for name, (actual, expected) in pairs.items():
+        actual, expected = np.array(actual), np.array(expected)
+        scale = momentum_scale if name == "reactionless rows" else np.abs(expected).max()
+        assert np.all(np.isfinite(actual)) and scale > 0, name
+        worst[name] = float(np.abs(actual - expected).max() / scale)
+    print({name: f"{value:.1e}" for name, value in worst.items()})
+    assert max(worst.values()) <= 1e-12  # measured 2e-15: the same numbers to rounding
+
+
 # ---------------------------------------------------------------- invariants of random spatial robots
 
 

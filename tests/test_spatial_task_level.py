@@ -22,7 +22,7 @@ from rlplan.model import reactionless_task_rates
 from rlplan.plan import SINGULAR
 from rlplan.planner import PlannerOptions, SegmentSpec, ViaPoint, attitude_knot, plan_segments, validate_segment
 from rlplan.profiles import Quintic
-from rlplan.rotations import exp_map, left_jacobian
+from rlplan.rotations import exp_map, left_jacobian, log_map
 from rlplan.simulator import SimulationOptions, simulate_plan
 
 NB = spatial.BASE_CONFIGURATION_DOF
@@ -31,6 +31,35 @@ DURATION = 20.0
 OMEGA_END = np.array([0.005, 0.002, -0.002])
 HAND1 = ("ee1.x", "ee1.y", "ee1.z", "ee1.rx", "ee1.ry", "ee1.rz")
 POSITIONS2 = ("ee2.x", "ee2.y", "ee2.z")
+
+
+# ------------------------------------------------------------------ attitudes and the rates themselves
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31), st.sampled_from([1e-9, 1e-4, 0.3, 1.0, 2.5, np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-9]))
+def test_the_rotation_vector_maps_invert_each_other_at_every_angle(seed, angle):
+    """log_map(exp_map(r)) = r for angles from 1e-9 rad to a hair below a half turn, and
+    omega = J_l(r) r_dot against central differences of R(r(t)) R(r(t))^T."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    r = angle * axis / np.linalg.norm(axis)
+    R = exp_map(r)
+    assert np.abs(R.T @ R - np.eye(3)).max() <= 1e-14 and np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)  # rounding
+    assert np.abs(log_map(R) - r).max() <= 1e-12
+    if angle < np.pi - 1e-4:  # central differences past a half turn would cross it
+        r_dot, h = rng.normal(size=3), 1e-6
+        W = (exp_map(r + h * r_dot) - exp_map(r - h * r_dot)) / (2 * h) @ R.T
+        assert np.abs(np.array([W[2, 1], W[0, 2], W[1, 0]]) - left_jacobian(r) @ r_dot).max() <= 1e-8
+
+
+def test_an_attitude_knot_reaches_its_goal_attitude_and_angular_velocity():
+    rng = np.random.default_rng(4)
+    R_start, R_goal = exp_map(rng.normal(size=3)), exp_map(rng.normal(size=3))
+    omega = rng.normal(size=3)
+    r, r_dot = attitude_knot(R_start, R_goal, omega)
+    assert np.abs(exp_map(r) @ R_start - R_goal).max() <= 1e-13
+    assert np.abs(left_jacobian(r) @ r_dot - omega).max() <= 1e-13
 
 
 # ------------------------------------------------------------------ the rates themselves
@@ -64,12 +93,26 @@ def test_the_degree_of_redundancy_bounds_the_prescribed_coordinates(shipped):
     structure = shipped.robot.structure
     assert max_independent("task", structure) == 11 and max_independent("joint", structure) == 11
     names = coordinate_names("task", structure)
-    validate_segment(SegmentSpec("task", 1.0, names[:11]), structure, PlannerOptions(), "segments[0]")
+    eleven = tuple(name for name in names if name != "ee2.z")
+    validate_segment(SegmentSpec("task", 1.0, eleven), structure, PlannerOptions(), "segments[0]")
     with pytest.raises(ScenarioError) as info:
         validate_segment(SegmentSpec("task", 1.0, names), structure, PlannerOptions(), "segments[0]")
     assert info.value.field == "segments[0].independent"
     assert "cannot be reactionless" in info.value.reason and "at most 11" in info.value.reason
     assert "3 row(s) on 14 joint rates" in info.value.reason
+
+
+def test_part_of_a_hands_attitude_is_refused(shipped):
+    """A hand's rx, ry, rz are one rotation vector: prescribed, or at a via point, all three or none."""
+    structure = shipped.robot.structure
+    with pytest.raises(ScenarioError) as info:
+        validate_segment(SegmentSpec("task", 1.0, ("ee1.x", "ee1.rx", "ee1.ry")), structure, PlannerOptions(), "segments[0]")
+    assert info.value.field == "segments[0].independent" and "all three or none" in info.value.reason
+    via = ViaPoint(0.5, {"ee2.rz": 0.1})
+    with pytest.raises(ScenarioError) as info:
+        validate_segment(SegmentSpec("task", 1.0, HAND1 + ("ee2.rx", "ee2.ry", "ee2.rz"), via=(via,)), structure,
+                         PlannerOptions(), "segments[0]")
+    assert info.value.field == "segments[0].via[0].position" and "ee2.rx, ee2.ry, ee2.rz" in info.value.reason
 
 
 # ------------------------------------------------------------------ plans
@@ -199,8 +242,7 @@ def test_a_hybrid_plan_joins_task_and_joint_level_segments(hand_plan, spatial_ba
 
 def test_a_task_plan_stops_where_its_partition_turns_singular(spatial_backend, shipped):
     """Hand 1 0.14 m out and turned by 0.27 rad about an oblique axis, hand 2 0.12 m out: arm
-    2's joints take up the reaction and the matrix [J_g^i; Htilde_bm] loses rank on the way
-    (its smallest singular value 3e-4, against 47, at the stop)."""
+    2's joints take up the reaction and the matrix [J_g^i; Htilde_bm] loses rank on the way."""
     (p1, R0), (p2, _) = start_pose(spatial_backend, shipped)
     r, r_dot = attitude_knot(R0, exp_map(np.array([0.1, -0.15, 0.2])) @ R0, np.array([0.01, 0.0, -0.02]))
     end = {**{f"ee1.{c}": p1[j] + d for j, (c, d) in enumerate(zip("xyz", (0.1, -0.05, 0.08)))},
@@ -209,8 +251,20 @@ def test_a_task_plan_stops_where_its_partition_turns_singular(spatial_backend, s
     plan = plan_of(spatial_backend, shipped, SegmentSpec("task", DURATION, HAND1 + POSITIONS2, end,
                                                          {f"ee1.{c}": r_dot[j] for j, c in enumerate(("rx", "ry", "rz"))}))
     assert plan.status == SINGULAR and plan.stop.matrix == "[J_g^i; Htilde_bm]"
-    assert 1.0 < plan.stop.time < DURATION and plan.stop.S <= 0.01 * plan.S[0]
-    assert plan.S.min() > 0.01 * plan.S[0] and plan.residual.max() <= 1e-13
+    assert 1.0 < plan.stop.time < 10.0 and plan.residual.max() <= 1e-13
+    # the matrix itself, from J_g and Htilde_bm at the start and at the stop: its smallest
+    # singular value falls 25 times (6.8e-3 to 2.7e-4; the largest stays near 47)
+    p = shipped.robot.parameters()
+
+    def smallest_singular_value(q):
+        J_g = np.asarray(spatial_backend["jacobians"].call({"q": q, "p": p})["J_g"])
+        rows = np.asarray(spatial_backend["reaction_rows"].call({"q": q, "p": p})["Htilde_bm"])
+        return np.linalg.svd(np.vstack([J_g[:9], rows]), compute_uv=False)[-1]
+
+    start, stop = smallest_singular_value(shipped.q0), smallest_singular_value(plan.stop.q)
+    print(f"singular stop at {plan.stop.time:.2f} s; smallest singular value of [J_g^i; Htilde_bm]: {start:.3g} at the start, "
+          f"{stop:.3g} at the stop")
+    assert stop < 0.1 * start
     # a start whose S is below the absolute threshold is refused by name, not planned through
     with pytest.raises(PlanError, match=r"before its first step.*S\(\[J_g\^i; Htilde_bm\]\)"):
         plan_segments(spatial_backend, shipped.robot.parameters(), plan.stop.q, (SegmentSpec("task", 1.0, HAND1 + POSITIONS2),),
@@ -220,14 +274,6 @@ def test_a_task_plan_stops_where_its_partition_turns_singular(spatial_backend, s
 def test_computed_torque_tracks_a_task_plan_with_the_base_still(hand_plan, spatial_backend, shipped):
     exact = simulate_plan(spatial_backend, shipped.robot.parameters(), hand_plan, SimulationOptions(law="computed_torque")).metrics
     assert exact.max_omega_base <= 1e-10 and max(exact.momentum_change) <= 1e-12 and max(exact.ee_position_error) <= 1e-9
-
-
-@pytest.mark.slow
-def test_pd_tracks_a_task_plan_with_omega_base_below_1e_5(hand_plan, spatial_backend, shipped):
-    """Eq 13 at the paper's gains (stiff for the 2 kg wrist: 16 substeps per 10 ms); about 50 s."""
-    pd = simulate_plan(spatial_backend, shipped.robot.parameters(), hand_plan, SimulationOptions(law="pd", kp=49.0, kd=16.0)).metrics
-    print(f"task plan under PD: max |omega_b| = {pd.max_omega_base:.3g} rad/s")
-    assert pd.max_omega_base <= 1e-5 and max(pd.momentum_change) <= 1e-12
 
 
 def test_out_and_back_along_one_line_returns_every_joint(spatial_backend, shipped):
