@@ -52,7 +52,7 @@ def step_inputs(scenario) -> dict[str, np.ndarray]:
     independent = tuple(name for i, name in enumerate(coordinate_names("joint", structure)) if i not in DEPENDENT)
     mask = mask_of("joint", structure, independent, "benchmark")
     w = np.concatenate([0.01 * mask, np.zeros(len(mask))])
-    return {"p": p, "q": q, "mask": mask, "w": w, "C": np.concatenate([mask, p])}
+    return {"p": p, "q": q, "mask": mask, "w": w, "C": np.concatenate([mask, np.ones(3), p])}  # every reactionless row held
 
 
 def cases(functions: dict, x: dict) -> list[bench.CCase]:

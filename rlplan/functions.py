@@ -104,11 +104,17 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         reaction_outputs["Htilde_bh"] = ex.Htilde_bh
     f["reaction_rows"] = _fn(f"{tag}_reaction_rows", {"q": q, "p": p}, reaction_outputs)
 
-    # planner rates: state q, input [u; xi_dot], constants [mask; p]
+    # planner rates: state q, input [u; xi_dot], constants [mask; p]; in 3-D [mask; rows; p],
+    # rows 1 at the reactionless rows held (``rlplan.planner.held_rows``: a robot may have rows
+    # that vanish identically, as a planar one's out-of-plane rows)
+    spatial = kin is not planar_kinematics
+    rows = ca.SX.sym("rows", kin.ANGULAR_DIM) if spatial else None
+    constants = (lambda mask: ca.vertcat(mask, rows, p)) if spatial else (lambda mask: ca.vertcat(mask, p))
+
     def rate_function(name, A, mask, size):
         u = ca.SX.sym("u", size)
         xi = ca.SX.sym("xi_dot", size)
-        xdot, S = partitioned_rates(A, mask, u, xi)
+        xdot, S = partitioned_rates(A, mask, u, xi, rows)
         phi_dot = xdot
         if A is ex.Htilde_bh:
             # J_g^-1 loses digits near a dynamic singularity (cond 1e5 on the paper's IV-B path);
@@ -119,17 +125,17 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
             phi_dot = phi_dot - ex.Htilde_bm.T @ ca.solve(ex.Htilde_bm @ ex.Htilde_bm.T, ex.Htilde_bm @ phi_dot)
         v_plan = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
         qdot = kin.configuration_rate(q, v_plan)
-        return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask, p)}, {"qdot": qdot, "S": S})
+        return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": constants(mask)}, {"qdot": qdot, "S": S})
 
     planners = {"joint": rate_function(f"{tag}_joint_rate", ex.Htilde_bm, mask_j, n)}
-    if kin is not planar_kinematics:
+    if spatial:
         # in 3-D the rows of a redundant robot's Htilde_bh do not exist (J_g is wide), and a
         # hand's attitude has no coordinates whose rates are omega: the twist coordinates are
         # prescribed in joint space instead, with the self-motion xi_dot in joint space (n)
         u, xi = ca.SX.sym("u", N), ca.SX.sym("xi_dot", n)
-        phi_dot, S_task = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, u, xi)
+        phi_dot, S_task = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, u, xi, rows)
         qdot_task = kin.configuration_rate(q, ca.vertcat(base_rates(ex.H, phi_dot), phi_dot))
-        planners["task"] = _fn(f"{tag}_task_rate", {"q": q, "w": ca.vertcat(u, xi), "C": ca.vertcat(mask_t, p)},
+        planners["task"] = _fn(f"{tag}_task_rate", {"q": q, "w": ca.vertcat(u, xi), "C": constants(mask_t)},
                                {"qdot": qdot_task, "S": S_task})
     elif ex.Htilde_bh is not None and N == n:
         planners["task"] = rate_function(f"{tag}_task_rate", ex.Htilde_bh, mask_t, N)
@@ -141,8 +147,8 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
 
     # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
-    if kin is not planar_kinematics:  # the task-level planner's own index, of [J_g^i; Htilde_bm] (q, p, mask only)
-        indices["S_task"] = S_task
+    if spatial:  # the task-level planner's own index, of [J_g^i; Htilde_bm]
+        indices["S_task"] = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]
     elif ex.Htilde_bh is not None:
         indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
     indices["S_J_g"] = abs_det_from_qr(ex.J_g_qr[1]) if ex.J_g_qr is not None else singularity_index(ex.J_g)

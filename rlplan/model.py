@@ -189,27 +189,38 @@ def abs_det_from_qr(R: ca.SX) -> ca.SX:
     return S
 
 
-def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX) -> tuple[ca.SX, ca.SX]:
+def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX, rows: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """Rates that satisfy A xdot = 0 with the independent entries prescribed (eq 10, 11, 15, 16, 17).
 
     ``mask`` is 1 at independent coordinates (taking ``u``), 0 at dependent ones, which are
     xdot^d = -(A^d)^+ A^i xdot^i + (E - (A^d)^+ A^d) xi_dot^d. The masked matrix
     A_d = A diag(1 - mask) has zero columns at the independent coordinates, so its
     pseudo-inverse A_d^T (A_d A_d^T)^-1 is (A^d)^+ padded with zero rows, and one generated
-    function serves every partition. Returns (xdot, S(A^d)).
+    function serves every partition. ``rows``, if given, is 1 at the rows of A to hold and 0 at
+    rows to drop (identically zero ones: a planar robot has no out-of-plane reaction); the
+    dropped rows are zeroed and the Gram matrix padded with 1 there, which leaves S that of the
+    rows held. Returns (xdot, S(A^d)).
     """
     dependent = 1 - mask
+    if rows is not None:
+        A = ca.diag(rows) @ A
     A_d = A @ ca.diag(dependent)
     gram = A_d @ A_d.T
+    if rows is not None:
+        padding = ca.diag(1 - rows)
+        gram = gram + padding
+        A_d_padded = ca.horzcat(A_d, padding)
+    else:
+        A_d_padded = A_d
     x_i = mask * u
     z = dependent * xi_dot
     x_d = -A_d.T @ ca.solve(gram, A @ x_i)
     x_null = z - A_d.T @ ca.solve(gram, A_d @ z)
-    return x_i + x_d + x_null, singularity_index(A_d)
+    return x_i + x_d + x_null, singularity_index(A_d_padded)
 
 
 def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
-                            xi_dot: ca.SX) -> tuple[ca.SX, ca.SX]:
+                            xi_dot: ca.SX, rows: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """Joint rates that give the prescribed end-effector twist coordinates and no base rotation
     (eq 7, 15 for arms of any redundancy): A phi_dot = [u^i; 0] with A = [J_g^i; Htilde_bm].
 
@@ -219,21 +230,24 @@ def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
     rows not prescribed are zero in A = [diag(mask) J_g; Htilde_bm]; the columns of the
     padding P = [diag(1 - mask); 0] make M = [A, P] full row rank, and with M^T = Q R,
     A^+ b = Q_n R^-T b and A^+ A = Q_n Q_n^T (Q_n the first n rows of Q), one generated
-    function for every partition and no squared condition number. Returns
+    function for every partition and no squared condition number. ``rows`` as in
+    ``partitioned_rates``: reactionless rows to drop are zeroed and padded alike. Returns
     (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14).
     """
-    n, rows = J_g.shape[1], Htilde_bm.shape[0]
-    if n < rows:  # fewer joints than reactionless rows: only rest is reactionless, and S = 0
+    n, k = J_g.shape[1], Htilde_bm.shape[0]
+    if n < k:  # fewer joints than reactionless rows: only rest is reactionless, and S = 0
         return ca.SX.zeros(n), ca.SX(0)
+    held = ca.SX.ones(k) if rows is None else rows
+    Htilde_bm = ca.diag(held) @ Htilde_bm
     A = ca.vertcat(ca.diag(mask) @ J_g, Htilde_bm)
-    padding = ca.vertcat(ca.diag(1 - mask), ca.SX.zeros(rows, mask.shape[0]))
+    padding = ca.diagcat(ca.diag(1 - mask), ca.diag(1 - held))
     Q, R = ca.qr(ca.horzcat(A, padding).T)
     Q_n = Q[:n, :]
-    phi_dot = Q_n @ ca.solve(R.T, ca.vertcat(mask * u, ca.SX.zeros(rows)))
+    phi_dot = Q_n @ ca.solve(R.T, ca.vertcat(mask * u, ca.SX.zeros(k)))
     phi_dot = phi_dot + xi_dot - Q_n @ (Q_n.T @ xi_dot)
     # the solve loses digits with A's conditioning near a singularity; the projection onto
     # null(Htilde_bm) keeps the motion reactionless to rounding whatever the conditioning
-    phi_dot = phi_dot - Htilde_bm.T @ ca.solve(Htilde_bm @ Htilde_bm.T, Htilde_bm @ phi_dot)
+    phi_dot = phi_dot - Htilde_bm.T @ ca.solve(Htilde_bm @ Htilde_bm.T + ca.diag(1 - held), Htilde_bm @ phi_dot)
     return phi_dot, abs_det_from_qr(R)
 
 

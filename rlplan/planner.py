@@ -283,11 +283,12 @@ class _Run:
 Progress = Callable[[float], None]
 
 
-def _integrate(backend: Backend, level: str, q0, inputs: Inputs, mask, p, t0, t1, steps, options,
+def _integrate(backend: Backend, level: str, q0, inputs: Inputs, constants, p, t0, t1, steps, options,
                threshold: float | None = None, progress: Progress | None = None) -> _Run:
     """DOPRI5 from time t0 to t1 of the segment in ``steps`` equal steps (states after each).
 
-    ``inputs(t)`` is the segment's w at times t (``_segment_inputs``). ``threshold`` on S
+    ``inputs(t)`` is the segment's w at times t (``_segment_inputs``), ``constants`` the rate's
+    constants before p (the mask, and in 3-D the rows held). ``threshold`` on S
     defaults to the larger of S_min and S_relative times S at t0. The run ends early at the
     first step whose S falls to the threshold (singular) or whose error estimate exceeds the
     tolerance (inaccurate); ``bad`` indexes that step's end point.
@@ -297,7 +298,7 @@ def _integrate(backend: Backend, level: str, q0, inputs: Inputs, mask, p, t0, t1
     stage = DOPRI5.sample_times()
     w_stage = inputs((t[:-1, None] + h * stage[None, :]).ravel())
     W = w_stage.reshape(steps, len(stage) * w_stage.shape[1]).T  # column j: step j's stage inputs, stage after stage
-    C = np.concatenate([mask, p])
+    C = np.concatenate([constants, p])
     chunks = {call.f.size2_in(2): call for call in with_tail(backend, f"{level}_chunk")}
     k, S0 = (x.ravel() for x in buffered(backend, f"{level}_rate")(q0, inputs(t[:1])[0], C))
     if threshold is None:
@@ -331,7 +332,7 @@ def _integrate(backend: Backend, level: str, q0, inputs: Inputs, mask, p, t0, t1
     return _Run(t[:n_out], q, qdot, S, err, bad, reason, threshold)
 
 
-def _integrate_adaptive(backend, level, q0, inputs: Inputs, mask, p, duration, steps, options, progress,
+def _integrate_adaptive(backend, level, q0, inputs: Inputs, constants, p, duration, steps, options, progress,
                         locate_step: float) -> _Run:
     """The segment in ``steps`` equal steps, halving the step from wherever the error estimate
     exceeds the tolerance, for what remains of the segment (up to ``max_refinements`` times).
@@ -346,7 +347,7 @@ def _integrate_adaptive(backend, level, q0, inputs: Inputs, mask, p, duration, s
     for refinement in range(options.max_refinements + 1):
         n = max(1, math.ceil((duration - t0) / h - 1e-9))
         report = None if progress is None else (lambda f, a=t0: progress((a + f * (duration - a)) / duration))
-        run = _integrate(backend, level, q, inputs, mask, p, t0, duration, n, options, threshold, report)
+        run = _integrate(backend, level, q, inputs, constants, p, t0, duration, n, options, threshold, report)
         threshold = run.threshold
         first = 1 if arrays["t"] else 0  # a continuation starts on the previous part's last point
         # retry from the last good point with half the step: to meet the tolerance, or to place a
@@ -365,12 +366,30 @@ def _integrate_adaptive(backend, level, q0, inputs: Inputs, mask, p, duration, s
     return _Run(t, q_all, qdot, S, err, bad, run.reason, threshold)
 
 
+#: a reactionless row this small against the largest, at a segment's start, vanishes identically
+#: (a planar robot's out-of-plane rows are rounding, 1e-17 against 1)
+NULL_ROW = 1e-12
+
+
+def held_rows(backend: Backend, q: np.ndarray, p: np.ndarray) -> np.ndarray | None:
+    """The spatial planners' row mask at q: 1 at the rows of Htilde_bm to hold, 0 at rows that
+    vanish (a robot whose arms cannot react about an axis, as a planar one in 3-D); None for a
+    planar robot, whose rate functions take no mask."""
+    if not isinstance(backend.structure, SpatialStructure):
+        return None
+    rows = np.asarray(backend["reaction_rows"].call({"q": q, "p": p})["Htilde_bm"], dtype=float)
+    size = np.linalg.norm(rows, axis=1)
+    return (size > NULL_ROW * size.max()).astype(float)
+
+
 #: the most integration steps one segment may take (1e7 steps is about 20 minutes)
 MAX_STEPS = 10_000_000
 
 
-def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: PlannerOptions, field_name: str) -> None:
-    """Everything about a segment that can be checked before planning; ScenarioError naming the field."""
+def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: PlannerOptions, field_name: str,
+                     rows: int | None = None) -> None:
+    """Everything about a segment that can be checked before planning; ScenarioError naming the
+    field. ``rows``: the reactionless rows held at its start (``held_rows``; default all)."""
     if spec.level not in MATRIX:
         raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
     kin = kinematics_of(structure)
@@ -384,7 +403,7 @@ def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: Pla
     if steps > MAX_STEPS:
         raise ScenarioError(f"{field_name}.duration", f"{spec.duration:g} s at planner.dt = {options.dt:g} s is "
                                                       f"{steps:.3g} steps, more than {MAX_STEPS:,}")
-    mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+    mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent", rows)
     for first in _attitude_columns(spec.level, structure):
         names = coordinate_names(spec.level, structure)[first : first + 3]
         whole = f"{', '.join(names)} are a hand's attitude path: give all three or none (a part of a rotation vector is no attitude)"
@@ -423,8 +442,11 @@ def plan_segments(
     pieces, records, stop = [], [], None
     for s, spec in enumerate(segments):
         field_name = f"segments[{s}]"
-        validate_segment(spec, structure, options, field_name)
-        mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent")
+        rows = held_rows(backend, q, p)
+        held = None if rows is None else int(rows.sum())
+        validate_segment(spec, structure, options, field_name, held)
+        mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent", held)
+        constants = mask if rows is None else np.concatenate([mask, rows])
         x0, xdot0 = _coordinates(spec.level, backend, q, qdot, p)
         profiles = _profiles(spec, structure, x0, xdot0, field_name)
         base_steps = max(1, round(spec.duration / options.dt))
@@ -435,10 +457,10 @@ def plan_segments(
             report = lambda f, t0=t_offset, d=spec.duration: progress((t0 + f * d) / total)  # noqa: E731
         inputs = _segment_inputs(profiles, spec.xi_dot, (len(mask), xi_size(spec.level, structure)),
                                  _attitude_columns(spec.level, structure))
-        run = _integrate_adaptive(backend, spec.level, q, inputs, mask, p, spec.duration,
+        run = _integrate_adaptive(backend, spec.level, q, inputs, constants, p, spec.duration,
                                   math.ceil(base_steps / per_step), options, report, spec.duration / base_steps)
         last = run.bad - 1 if run.bad is not None else len(run.t) - 1
-        piece, stop_here = _dense_output(backend, spec, inputs, mask, p, run, base_steps)
+        piece, stop_here = _dense_output(backend, spec, inputs, constants, p, run, base_steps)
         if stop_here is not None:  # the output grid found S below the threshold between steps
             run = replace(run, bad=stop_here[0], reason=SINGULAR)
         if piece is not None:
@@ -511,7 +533,7 @@ def _rows_not_finite(x: np.ndarray) -> np.ndarray | bool:
     return False if np.isfinite(x).all() else ~np.all(np.isfinite(x), axis=1)
 
 
-def _dense_output(backend, spec, inputs: Inputs, mask, p, run: _Run, base_steps: int):
+def _dense_output(backend, spec, inputs: Inputs, constants, p, run: _Run, base_steps: int):
     """The segment on its output grid, from the integration steps.
 
     Configurations between steps come from the cubic Hermite interpolant of the steps' states
@@ -535,7 +557,7 @@ def _dense_output(backend, spec, inputs: Inputs, mask, p, run: _Run, base_steps:
         q_out = _hermite(run.t[: last + 1], run.q[: last + 1], run.qdot[: last + 1], t_out)
     names = backend[f"{spec.level}_output"].name_out()
     seen = dict(zip(names, map_columns(backend, f"{spec.level}_output", q_out.T,
-                                       inputs(t_out).T, np.concatenate([mask, p]))))
+                                       inputs(t_out).T, np.concatenate([constants, p]))))
     qdot_out, S_out = seen.pop("qdot").T, seen.pop("S").ravel()
     step_of = np.clip(_sorted_search(run.t, t_out, "left"), 0, len(run.t) - 1)
     err_out = run.err[step_of]

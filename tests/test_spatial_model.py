@@ -118,8 +118,8 @@ def test_the_papers_plan_is_the_same_plan_through_the_spatial_path(paper, paper_
     same robot: the joint rates are reactionless for all three rows of the spatial Htilde_bm,
     the spatial momentum balance gives the plan's own base twist, the spatial end-effector
     twists are the plan's and the spatial inverse dynamics its torques, each to 1e-12 of its
-    scale over the plan. (The spatial planners cannot re-plan it themselves: the out-of-plane rows of a
-    planar robot's Htilde_bm vanish, so every dependent block is rank-deficient there.)"""
+    scale over the plan. (Its task level prescribes theta alone of a hand's attitude, which the
+    spatial task level refuses: the spatial joint level re-plans planar robots, below.)"""
     from rlplan.planner import plan_segments
 
     p = paper.robot.parameters()
@@ -153,6 +153,31 @@ def test_the_papers_plan_is_the_same_plan_through_the_spatial_path(paper, paper_
         worst[name] = float(np.abs(actual - expected).max() / scale)
     print({name: f"{value:.1e}" for name, value in worst.items()})
     assert max(worst.values()) <= 1e-12  # measured 2e-15: the same numbers to rounding
+
+
+def test_the_spatial_joint_level_planner_gives_the_planar_plan_of_a_planar_robot(paper, paper_casadi):
+    """The paper's robot through the spatial path, planned by the spatial joint-level planner
+    (eq 17): its out-of-plane reactionless rows vanish, so they are dropped (``held_rows``), and
+    the plan is the planar planner's, joints, base, S and all, to 1e-12 (measured 2e-16). Five
+    joints on quintics and arm 2's elbow dependent."""
+    from rlplan.planner import SegmentSpec, held_rows, plan_segments
+
+    spatial = from_planar(paper.robot)
+    b, ps, p = in_process(spatial.structure), spatial.parameters(), paper.robot.parameters()
+    qs0, _ = spatial_state_of_planar(paper.q0, np.zeros(9))
+    np.testing.assert_array_equal(held_rows(b, qs0, ps), [0.0, 0.0, 1.0])
+    names = tuple(f"phi{i}" for i in (1, 2, 3, 4, 6))
+    end = {name: float(paper.q0[3 + int(name[3:]) - 1] + 0.2 * (-1) ** i) for i, name in enumerate(names)}
+    planar = plan_segments(paper_casadi, p, paper.q0, (SegmentSpec("joint", 10.0, names, end),))
+    mine = plan_segments(b, ps, qs0, (SegmentSpec("joint", 10.0, names, end),))
+    assert planar.ok and mine.ok and np.array_equal(planar.t, mine.t)
+    assert np.abs(mine.q[:, 7:] - planar.q[:, 3:]).max() <= 1e-12
+    assert np.abs(mine.q[:, 0:2] - planar.q[:, 0:2]).max() <= 1e-12 and np.abs(mine.q[:, 2]).max() <= 1e-12
+    theta = 2 * np.arctan2(mine.q[:, 5], mine.q[:, 6])
+    assert np.abs(np.angle(np.exp(1j * (theta - planar.q[:, 2])))).max() <= 1e-12
+    assert np.abs(mine.S / mine.S[0] - planar.S / planar.S[0]).max() <= 1e-12  # the same index, S(Htilde_bm^d)
+    assert mine.residual.max() <= 1e-12 and np.abs(mine.q[:, 7 + 4] - mine.q[0, 7 + 4]).max() > 0.3  # phi5 moved
+    assert mine.S.min() < 0.5 * mine.S[0]  # and S with it: a comparison along a changing index
 
 
 # ---------------------------------------------------------------- invariants of random spatial robots
@@ -277,7 +302,7 @@ def test_joint_rate_is_reactionless_and_advances_the_quaternion():
     q, v = random_spatial_state(robot, 6)
     n = robot.n_joints
     mask = np.array([1.0, 1.0, 0.0, 0.0, 0.0])  # two independent joints, three dependent: square H^d
-    out = evaluate(b, "joint_rate", q=q, w=np.concatenate([v[6:], np.zeros(n)]), C=np.concatenate([mask, p]))
+    out = evaluate(b, "joint_rate", q=q, w=np.concatenate([v[6:], np.zeros(n)]), C=np.concatenate([mask, np.ones(3), p]))
     qdot = out["qdot"].ravel()
     np.testing.assert_array_equal(qdot[7:][mask == 1], v[6:][mask == 1])
     v_plan = zero_momentum_velocity(b, p, q, qdot[7:])
