@@ -10,12 +10,15 @@ Times the generated C of the spatial structure (7, 7) called from a C loop (the 
 - ``joint_rate``: one evaluation of the joint-level planner's rate (eq 17) with 11 independent
   joints and 3 dependent ones (``DEPENDENT``): H_b, H_bm, Htilde_bm (3 x 14), the partitioned rates, the base
   twist from zero momentum and the quaternion's rate;
+- ``task_rate``: one evaluation of the task-level planner's rate with hand 1's pose and hand
+  2's position prescribed (``TASK_INDEPENDENT``): H, J_g (12 x 14), one QR of the padded
+  [J_g^i; Htilde_bm] (``rlplan.model.reactionless_task_rates``), the base twist and the
+  quaternion's rate;
 - ``joint_chunk``: a Dormand-Prince 5(4) step of that rate (six rate evaluations), per step;
 - ``constraint_matrices``: ``reaction_rows`` + ``jacobians`` (Htilde_bm, J_b, J_m, J_g 12 x 14);
 - ``sim_rate`` and ``forward_dynamics``: the free-floating dynamics (H 20 x 20 solved).
 
-The issue's target is a planner step within 5 us. The task-level planner of a redundant
-spatial robot (J_g 12 x 14) is not built yet, so the joint-level rate stands for the step.
+The issue's target is a planner step within 5 us, held against both rates.
 The first run builds the library (minutes: the (7, 7) functions are large); later runs reuse it.
 """
 
@@ -44,6 +47,8 @@ from rlplan.scenario import load_spatial_scenario
 #: and arm 2's third joint, the best-conditioned 3 x 3 block of Htilde_bm at the start (the two
 #: first joints turn about one world axis there, so a partition holding both is singular)
 DEPENDENT = (1, 8, 9)
+#: the task-level step's prescribed coordinates: 9 of the 11 the redundancy allows
+TASK_INDEPENDENT = ("ee1.x", "ee1.y", "ee1.z", "ee1.rx", "ee1.ry", "ee1.rz", "ee2.x", "ee2.y", "ee2.z")
 
 
 def step_inputs(scenario) -> dict[str, np.ndarray]:
@@ -52,7 +57,11 @@ def step_inputs(scenario) -> dict[str, np.ndarray]:
     independent = tuple(name for i, name in enumerate(coordinate_names("joint", structure)) if i not in DEPENDENT)
     mask = mask_of("joint", structure, independent, "benchmark")
     w = np.concatenate([0.01 * mask, np.zeros(len(mask))])
-    return {"p": p, "q": q, "mask": mask, "w": w, "C": np.concatenate([mask, np.ones(3), p])}  # every reactionless row held
+    mask_t = mask_of("task", structure, TASK_INDEPENDENT, "benchmark")
+    w_t = np.concatenate([0.01 * mask_t, np.zeros(len(mask))])
+    # every reactionless row held
+    return {"p": p, "q": q, "mask": mask, "w": w, "C": np.concatenate([mask, np.ones(3), p]),
+            "w_task": w_t, "C_task": np.concatenate([mask_t, np.ones(3), p])}
 
 
 def cases(functions: dict, x: dict) -> list[bench.CCase]:
@@ -64,6 +73,7 @@ def cases(functions: dict, x: dict) -> list[bench.CCase]:
     sim_w = np.concatenate([q[7:] + 0.01, qdot[7:], np.zeros(n)])
     call = {
         "joint_rate": bench.c_call(functions, "joint_rate", q, w, C),
+        "task_rate": bench.c_call(functions, "task_rate", q, x["w_task"], x["C_task"]),
         "reaction_rows": bench.c_call(functions, "reaction_rows", q, p),
         "jacobians": bench.c_call(functions, "jacobians", q, p),
         "sim_rate": bench.c_call(functions, "sim_rate", np.concatenate([q, v]), sim_w, sim_C),
@@ -71,10 +81,15 @@ def cases(functions: dict, x: dict) -> list[bench.CCase]:
         "joint_chunk": bench.c_chunk_call(functions, "joint_chunk", "joint_rate", q, w, C, 0.01),
     }
     return [bench.CCase("joint_rate", [call["joint_rate"]]),
+            bench.CCase("task_rate", [call["task_rate"]]),
             bench.CCase("constraint_matrices", [call["reaction_rows"], call["jacobians"]]),
             bench.CCase("sim_rate", [call["sim_rate"]]),
             bench.CCase("forward_dynamics", [call["forward_dynamics"]]),
             bench.CCase("joint_chunk", [call["joint_chunk"]], CHUNK_STEPS)]
+
+
+#: the planner steps held to the 5 us target, with the names of their inputs in ``step_inputs``
+STEPS = {"joint_rate": ("w", "C"), "task_rate": ("w_task", "C_task")}
 
 
 def run(quick: bool, cache: Path | None, out_dir: Path) -> dict:
@@ -86,8 +101,9 @@ def run(quick: bool, cache: Path | None, out_dir: Path) -> dict:
     reference = load_backend(scenario.robot.structure, prefer="casadi")
     x = step_inputs(scenario)
     S = np.asarray(reference["joint_rate"](x["q"], x["w"], x["C"])[1]).item()
-    if not S > 1e-6:
-        raise RuntimeError(f"the measured partition is singular at the start (S = {S:.3g})")
+    S_task = np.asarray(reference["task_rate"](x["q"], x["w_task"], x["C_task"])[1]).item()
+    if not min(S, S_task) > 1e-6:
+        raise RuntimeError(f"a measured partition is singular at the start (S = {S:.3g}, task level {S_task:.3g})")
     work = Path(tempfile.mkdtemp(prefix="rlplan-spatial-bench-"))
     try:
         c_cases = cases(reference.functions, x)
@@ -98,16 +114,17 @@ def run(quick: bool, cache: Path | None, out_dir: Path) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     if not info["outputs_scaled_error_vs_in_process"] <= 1e-9:
         raise RuntimeError(f"the C harness differs from the in-process functions by {info['outputs_scaled_error_vs_in_process']:.3g}")
-    rows = [bench.row("C loop", c.name, compiled.kind, [t / c.steps for t in times[c.name]], limit=5e-6 if c.name == "joint_rate" else None,
+    rows = [bench.row("C loop", c.name, compiled.kind, [t / c.steps for t in times[c.name]], limit=5e-6 if c.name in STEPS else None,
                       # a chunk is an MX loop: its own instruction count says nothing about the work
                       instructions=int(sum(reference[call.role].n_instructions() for call in c.calls)) if c.steps == 1 else None)
             for c in c_cases]
-    buffered = Buffered(compiled["joint_rate"])
-    buffered(x["q"], x["w"], x["C"])
-    samples, _ = bench.time_calls(buffered.run, cfg)
-    rows.append(bench.row("buffer", "joint_rate", compiled.kind, samples, limit=5e-6))
+    for name, (w, C) in STEPS.items():
+        buffered = Buffered(compiled[name])
+        buffered(x["q"], x[w], x[C])
+        samples, _ = bench.time_calls(buffered.run, cfg)
+        rows.append(bench.row("buffer", name, compiled.kind, samples, limit=5e-6))
     result = {"machine": bench.machine_info(), "structure": list(scenario.robot.structure), "library": str(compiled.library),
-              "build_or_load_s": build_s, "S_start": S, "info": info, "rows": rows}
+              "build_or_load_s": build_s, "S_start": S, "S_task_start": S_task, "info": info, "rows": rows}
     out_dir.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     path = out_dir / f"spatial-step-{stamp}.json"

@@ -212,8 +212,8 @@ def _quintic_groups(profiles) -> tuple[list[tuple[list[int], np.ndarray, np.ndar
     return tables, others
 
 
-def _quintic_rates(edges: np.ndarray, coefficients: np.ndarray, t: np.ndarray, derivative: bool) -> np.ndarray:
-    """Velocities (accelerations when ``derivative``) of quintics sharing knot times, (coordinates, len(t)).
+def _quintic_rates(edges: np.ndarray, coefficients: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Velocities of quintics sharing knot times, (coordinates, len(t)).
 
     The arithmetic of ``Quintic.evaluate`` operation for operation, so the values are the same
     to the bit; one pass over all coordinates instead of a call (and its three polynomials) each,
@@ -228,10 +228,7 @@ def _quintic_rates(edges: np.ndarray, coefficients: np.ndarray, t: np.ndarray, d
     for i in range(coefficients.shape[2]):
         t0, T, a, b, c, d = coefficients[:, :, i : i + 1]
         s = np.clip((times[bounds[i] : bounds[i + 1]] - t0) / T, 0.0, 1.0)
-        if derivative:
-            out[:, bounds[i] : bounds[i + 1]] = s * (6 * b + s * (12 * c + s * (20 * d))) / T
-        else:
-            out[:, bounds[i] : bounds[i + 1]] = a + s * s * (3 * b + s * (4 * c + s * (5 * d)))
+        out[:, bounds[i] : bounds[i + 1]] = a + s * s * (3 * b + s * (4 * c + s * (5 * d)))
     if order is not None:
         out[:, order] = out.copy()
     return out
@@ -246,7 +243,7 @@ def _inputs(profiles, xi_dot: XiDot | None, sizes: tuple[int, int], t: np.ndarra
     w = np.zeros((len(t), size + xi_entries))
     tables, others = groups or _quintic_groups(profiles)
     for columns, edges, coefficients in tables:
-        w[:, columns] = _quintic_rates(edges, coefficients, t, False).T
+        w[:, columns] = _quintic_rates(edges, coefficients, t).T
     for i, profile in others.items():
         w[:, i] = profile.evaluate(t)[1]
     for first in attitude:  # a hand's three orientation coordinates, all prescribed (validate_segment)
@@ -382,6 +379,18 @@ def held_rows(backend: Backend, q: np.ndarray, p: np.ndarray) -> np.ndarray | No
     return (size > NULL_ROW * size.max()).astype(float)
 
 
+def _check_dropped_rows(piece, rows: np.ndarray, field_name: str) -> None:
+    """PlanError if a reactionless row dropped at a segment's start (``held_rows``) did not stay
+    zero along it: the robot then reacts about that axis after all, and the plan would turn
+    the base. The rows are zero identically for the robots they are dropped for."""
+    residual = np.abs(piece[6]["residual"][rows == 0])
+    scale = max(float(np.abs(piece[2]).max()), 1e-300)
+    if residual.max(initial=0.0) > 1e-9 * scale:
+        axes = ", ".join("xyz"[i] for i in np.flatnonzero(rows == 0))
+        raise PlanError(f"{field_name}: the reactionless row(s) about {axes}, zero at the segment's start and so not "
+                        f"held, reached {residual.max():.3g} on the way; this robot reacts about that axis")
+
+
 #: the most integration steps one segment may take (1e7 steps is about 20 minutes)
 MAX_STEPS = 10_000_000
 
@@ -463,6 +472,8 @@ def plan_segments(
         piece, stop_here = _dense_output(backend, spec, inputs, constants, p, run, base_steps)
         if stop_here is not None:  # the output grid found S below the threshold between steps
             run = replace(run, bad=stop_here[0], reason=SINGULAR)
+        if piece is not None and rows is not None and rows.min() == 0:
+            _check_dropped_rows(piece, rows, field_name)
         if piece is not None:
             pieces.append((s, piece[0] + t_offset, *piece[1:]))
         end_time = pieces[-1][1][-1] - t_offset if pieces and pieces[-1][0] == s else 0.0

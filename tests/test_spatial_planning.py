@@ -137,3 +137,14 @@ def test_torque_free_spatial_motion_conserves_momentum_and_energy_while_the_base
 def test_a_planar_sized_start_is_refused_for_the_spatial_robot(spatial_backend, shipped):
     with pytest.raises(PlanError, match="21 finite numbers"):
         plan_segments(spatial_backend, shipped.robot.parameters(), np.zeros(3 + 14), (joint_segment(spatial_backend, shipped, 1.0),))
+
+
+def test_a_dropped_reactionless_row_that_does_not_stay_zero_is_refused(spatial_backend, shipped, monkeypatch):
+    """``held_rows`` drops rows that vanish at a segment's start (a planar robot's); were one
+    dropped for this robot, whose arms react about every axis, the plan would turn the base:
+    the planner refuses it by name instead of returning it."""
+    from rlplan import planner
+
+    monkeypatch.setattr(planner, "held_rows", lambda backend, q, p: np.array([0.0, 1.0, 1.0]))
+    with pytest.raises(PlanError, match=r"segments\[0\]: the reactionless row\(s\) about x"):
+        plan_of(spatial_backend, shipped, 1.0)
