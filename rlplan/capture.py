@@ -353,6 +353,9 @@ class CaptureResult:
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 
 
+#: s of max_time the energy solve needs left after the smooth one, or it is skipped
+ENERGY_MIN_TIME = 5.0
+
 #: weight of the smooth objective (divided by its value at the first guess, as in the smooth
 #: solve) beside the energy (divided by its value at the smooth optimum) in the energy solve
 ENERGY_SMOOTHING = 1e-3
@@ -670,11 +673,15 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     setup_seconds = _time.perf_counter() - started
     solution, stats, solve_seconds = _solve(solver, dict(x0=x0, **bounds))
     stages = [_stage("smooth", stats, solve_seconds)]
-    if options.objective == "energy" and stats.get("success", False):
+    if options.objective == "energy" and stats.get("success", False) and options.max_time - solve_seconds < ENERGY_MIN_TIME:
+        stages.append({"objective": "energy", "status": f"skipped (less than {ENERGY_MIN_TIME:g} s of max_time left)",
+                       "success": False, "iterations": 0, "seconds": 0.0})
+    elif options.objective == "energy" and stats.get("success", False):
         # ∫ τᵀτ dt by the collocation quadrature, from the smooth optimum (a start that already
         # meets every constraint); a trace of the smooth objective keeps w's rates determined.
         # Its multipliers belong to the smooth objective, of the same order (both are scaled
-        # to one at their start). IPOPT's wall-time limit holds for both solves together.
+        # to one at their start). IPOPT's wall-time limit holds for both solves together (the
+        # making of the second solver, about 40 s, is not IPOPT's).
         building = _time.perf_counter()
         remaining = {**settings, "ipopt": {**settings["ipopt"], "max_wall_time": max(options.max_time - solve_seconds, 1e-3)}}
         energy_solver, energy, stages[0]["energy"] = _energy_solver(t, path, x, g, solver, solution["x"], remaining)

@@ -36,9 +36,9 @@ def coordinate_index(level: str, structure: tuple[int, ...] | SpatialStructure, 
 
 
 def mask_of(level: str, structure: tuple[int, ...] | SpatialStructure, independent: tuple[str, ...], field: str,
-            rows: int | None = None) -> np.ndarray:
-    """1 at independent coordinates, 0 at dependent ones; ``rows``: the reactionless rows held
-    (default all, ``max_independent``)."""
+            held: int | None = None) -> np.ndarray:
+    """1 at independent coordinates, 0 at dependent ones; ``held``: how many reactionless rows
+    are held (default all, ``max_independent``)."""
     names = coordinate_names(level, structure)
     mask = np.zeros(len(names))
     for i, name in enumerate(independent):
@@ -46,20 +46,20 @@ def mask_of(level: str, structure: tuple[int, ...] | SpatialStructure, independe
         if mask[index]:
             raise ScenarioError(f"{field}[{i}]", f"{name!r} is listed twice")
         mask[index] = 1.0
-    limit = max_independent(level, structure, rows)
+    limit = max_independent(level, structure, held)
     if len(independent) > limit:
-        rows, n = kinematics_of(structure).ANGULAR_DIM if rows is None else rows, sum(structure)
+        rows, n = kinematics_of(structure).ANGULAR_DIM if held is None else held, sum(structure)
         raise ScenarioError(field, f"{len(independent)} independent coordinates cannot be reactionless: with the "
                                    f"condition's {rows} row(s) on {n} joint rates, at most {limit} can be "
                                    f"prescribed (the degree of redundancy)")
     return mask
 
 
-def max_independent(level: str, structure: tuple[int, ...] | SpatialStructure, rows: int | None = None) -> int:
+def max_independent(level: str, structure: tuple[int, ...] | SpatialStructure, held: int | None = None) -> int:
     """How many of a level's coordinates a reactionless plan can prescribe: the n joint rates
-    must also meet the reactionless rows (``rows`` of them, default all the base's angular
-    ones), so at most n - rows, and no more than there are."""
-    rows = kinematics_of(structure).ANGULAR_DIM if rows is None else rows
+    must also meet the reactionless rows (``held`` of them, default all the base's angular
+    ones), so at most n - held, and no more than there are."""
+    rows = kinematics_of(structure).ANGULAR_DIM if held is None else held
     return max(0, min(len(coordinate_names(level, structure)), sum(structure) - rows))
 
 

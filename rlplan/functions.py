@@ -98,7 +98,6 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
     f["forward_dynamics"] = _fn(f"{tag}_forward_dynamics", {"q": q, "v": v, "tau": tau, "F_h": F_h, "p": p}, {"vdot": vdot})
     f["inverse_dynamics"] = _fn(f"{tag}_inverse_dynamics", {"q": q, "v": v, "phi_ddot": a, "p": p}, {"tau": tau_id, "vdot_b": base_accel})
 
-    joint_rate, S_joint = partitioned_rates(ex.Htilde_bm, mask_j, ca.SX.sym("u_joint", n), ca.SX.sym("xi_joint", n))
     reaction_outputs = {"Htilde_bm": ex.Htilde_bm}
     if ex.Htilde_bh is not None:
         reaction_outputs["Htilde_bh"] = ex.Htilde_bh
@@ -145,7 +144,8 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         f[f"{level}_chunk"] = chunk(step, CHUNK_STEPS, f"{tag}_{level}_chunk")
         f[f"{level}_chunk_tail"] = chunk(step, TAIL_STEPS, f"{tag}_{level}_chunk_tail")
 
-    # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk)
+    # singularity indices at a configuration: S(Htilde_bh^d), S(Htilde_bm^d), S(J_g), S(J_gk), of
+    # every reactionless row (the planners' own S drops rows that vanish: ``held_rows``)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
     if spatial:  # the task-level planner's own index, of [J_g^i; Htilde_bm]
         indices["S_task"] = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]

@@ -232,11 +232,11 @@ def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
     A^+ b = Q_n R^-T b and A^+ A = Q_n Q_n^T (Q_n the first n rows of Q), one generated
     function for every partition and no squared condition number. ``rows`` as in
     ``partitioned_rates``: reactionless rows to drop are zeroed and padded alike. Returns
-    (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14).
+    (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14); with more rows held and
+    prescribed than joints, A^i has no full row rank and S vanishes (to rounding), which the
+    planners stop on.
     """
     n, k = J_g.shape[1], Htilde_bm.shape[0]
-    if n < k:  # fewer joints than reactionless rows: only rest is reactionless, and S = 0
-        return ca.SX.zeros(n), ca.SX(0)
     held = ca.SX.ones(k) if rows is None else rows
     Htilde_bm = ca.diag(held) @ Htilde_bm
     A = ca.vertcat(ca.diag(mask) @ J_g, Htilde_bm)

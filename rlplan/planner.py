@@ -368,24 +368,28 @@ def _integrate_adaptive(backend, level, q0, inputs: Inputs, constants, p, durati
 NULL_ROW = 1e-12
 
 
-def held_rows(backend: Backend, q: np.ndarray, p: np.ndarray) -> np.ndarray | None:
-    """The spatial planners' row mask at q: 1 at the rows of Htilde_bm to hold, 0 at rows that
-    vanish (a robot whose arms cannot react about an axis, as a planar one in 3-D); None for a
-    planar robot, whose rate functions take no mask."""
+def held_rows(backend: Backend, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The spatial planners' row mask at q, 1 at the rows of Htilde_bm to hold and 0 at rows that
+    vanish (a robot whose arms cannot react about an axis, as a planar one in 3-D), and the
+    largest row's norm; None for a planar robot, whose rate functions take no mask."""
     if not isinstance(backend.structure, SpatialStructure):
         return None
     rows = np.asarray(backend["reaction_rows"].call({"q": q, "p": p})["Htilde_bm"], dtype=float)
+    if not np.all(np.isfinite(rows)):
+        raise PlanError("Htilde_bm is not finite at the segment's start: check the robot's parameters and q")
     size = np.linalg.norm(rows, axis=1)
-    return (size > NULL_ROW * size.max()).astype(float)
+    return (size > NULL_ROW * size.max()).astype(float), float(size.max())
 
 
-def _check_dropped_rows(piece, rows: np.ndarray, field_name: str) -> None:
+def _check_dropped_rows(piece, rows: np.ndarray, row_size: float, first_joint: int, field_name: str) -> None:
     """PlanError if a reactionless row dropped at a segment's start (``held_rows``) did not stay
     zero along it: the robot then reacts about that axis after all, and the plan would turn
-    the base. The rows are zero identically for the robots they are dropped for."""
+    the base. The rows are zero identically for the robots they are dropped for. Small is
+    against the held rows' momentum: ``row_size`` (their largest norm) times the joint rates
+    (``piece``'s rates of q from column ``first_joint`` on)."""
     residual = np.abs(piece[6]["residual"][rows == 0])
-    scale = max(float(np.abs(piece[2]).max()), 1e-300)
-    if residual.max(initial=0.0) > 1e-9 * scale:
+    scale = row_size * float(np.abs(piece[2][:, first_joint:]).max())
+    if not np.all(residual <= 1e-9 * scale):
         axes = ", ".join("xyz"[i] for i in np.flatnonzero(rows == 0))
         raise PlanError(f"{field_name}: the reactionless row(s) about {axes}, zero at the segment's start and so not "
                         f"held, reached {residual.max():.3g} on the way; this robot reacts about that axis")
@@ -396,9 +400,9 @@ MAX_STEPS = 10_000_000
 
 
 def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: PlannerOptions, field_name: str,
-                     rows: int | None = None) -> None:
+                     held: int | None = None) -> None:
     """Everything about a segment that can be checked before planning; ScenarioError naming the
-    field. ``rows``: the reactionless rows held at its start (``held_rows``; default all)."""
+    field. ``held``: how many reactionless rows are held at its start (``held_rows``; default all)."""
     if spec.level not in MATRIX:
         raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
     kin = kinematics_of(structure)
@@ -412,7 +416,7 @@ def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: Pla
     if steps > MAX_STEPS:
         raise ScenarioError(f"{field_name}.duration", f"{spec.duration:g} s at planner.dt = {options.dt:g} s is "
                                                       f"{steps:.3g} steps, more than {MAX_STEPS:,}")
-    mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent", rows)
+    mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent", held)
     for first in _attitude_columns(spec.level, structure):
         names = coordinate_names(spec.level, structure)[first : first + 3]
         whole = f"{', '.join(names)} are a hand's attitude path: give all three or none (a part of a rotation vector is no attitude)"
@@ -451,7 +455,7 @@ def plan_segments(
     pieces, records, stop = [], [], None
     for s, spec in enumerate(segments):
         field_name = f"segments[{s}]"
-        rows = held_rows(backend, q, p)
+        rows, row_size = held_rows(backend, q, p) or (None, 0.0)
         held = None if rows is None else int(rows.sum())
         validate_segment(spec, structure, options, field_name, held)
         mask = mask_of(spec.level, structure, tuple(spec.independent), f"{field_name}.independent", held)
@@ -473,7 +477,7 @@ def plan_segments(
         if stop_here is not None:  # the output grid found S below the threshold between steps
             run = replace(run, bad=stop_here[0], reason=SINGULAR)
         if piece is not None and rows is not None and rows.min() == 0:
-            _check_dropped_rows(piece, rows, field_name)
+            _check_dropped_rows(piece, rows, row_size, kinematics_of(structure).BASE_CONFIGURATION_DOF, field_name)
         if piece is not None:
             pieces.append((s, piece[0] + t_offset, *piece[1:]))
         end_time = pieces[-1][1][-1] - t_offset if pieces and pieces[-1][0] == s else 0.0

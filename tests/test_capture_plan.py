@@ -84,7 +84,7 @@ def test_the_energy_stage_more_than_halves_the_energy_of_the_smooth_optimum(resu
     assert result.iterations == smooth["iterations"] + energy["iterations"]
 
 
-def test_a_failed_energy_stage_leaves_the_smooth_optimum_and_says_so():
+def test_the_status_says_when_the_energy_stage_failed_and_the_smooth_optimum_stands():
     smooth = {"objective": "smooth", "status": "Solve_Succeeded", "success": True}
     failed = {"objective": "energy", "status": "Maximum_WallTime_Exceeded", "success": False}
     assert capture.stages_status([smooth, {**failed, "status": "Solve_Succeeded", "success": True}]) == "Solve_Succeeded"

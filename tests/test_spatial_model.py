@@ -113,7 +113,7 @@ def test_paper_robot_through_the_spatial_path_gives_the_task_rows(paper):
     np.testing.assert_allclose(rows["Htilde_bh"] @ J_g, rows["Htilde_bm"], rtol=0, atol=1e-9 * np.abs(rows["Htilde_bm"]).max())
 
 
-def test_the_papers_plan_is_the_same_plan_through_the_spatial_path(paper, paper_backend):
+def test_the_spatial_model_agrees_with_the_planar_one_along_the_papers_plan(paper, paper_backend):
     """III-B planned by the planar planner, every 100th point taken into the spatial model of the
     same robot: the joint rates are reactionless for all three rows of the spatial Htilde_bm,
     the spatial momentum balance gives the plan's own base twist, the spatial end-effector
@@ -165,7 +165,7 @@ def test_the_spatial_joint_level_planner_gives_the_planar_plan_of_a_planar_robot
     spatial = from_planar(paper.robot)
     b, ps, p = in_process(spatial.structure), spatial.parameters(), paper.robot.parameters()
     qs0, _ = spatial_state_of_planar(paper.q0, np.zeros(9))
-    np.testing.assert_array_equal(held_rows(b, qs0, ps), [0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(held_rows(b, qs0, ps)[0], [0.0, 0.0, 1.0])
     names = tuple(f"phi{i}" for i in (1, 2, 3, 4, 6))
     end = {name: float(paper.q0[3 + int(name[3:]) - 1] + 0.2 * (-1) ** i) for i, name in enumerate(names)}
     planar = plan_segments(paper_casadi, p, paper.q0, (SegmentSpec("joint", 10.0, names, end),))
@@ -175,7 +175,7 @@ def test_the_spatial_joint_level_planner_gives_the_planar_plan_of_a_planar_robot
     assert np.abs(mine.q[:, 0:2] - planar.q[:, 0:2]).max() <= 1e-12 and np.abs(mine.q[:, 2]).max() <= 1e-12
     theta = 2 * np.arctan2(mine.q[:, 5], mine.q[:, 6])
     assert np.abs(np.angle(np.exp(1j * (theta - planar.q[:, 2])))).max() <= 1e-12
-    assert np.abs(mine.S / mine.S[0] - planar.S / planar.S[0]).max() <= 1e-12  # the same index, S(Htilde_bm^d)
+    assert np.abs(mine.S - planar.S).max() <= 1e-12 * planar.S.max()  # the same index, S(Htilde_bm^d)
     assert mine.residual.max() <= 1e-12 and np.abs(mine.q[:, 7 + 4] - mine.q[0, 7 + 4]).max() > 0.3  # phi5 moved
     assert mine.S.min() < 0.5 * mine.S[0]  # and S with it: a comparison along a changing index
 

@@ -145,6 +145,7 @@ def test_a_dropped_reactionless_row_that_does_not_stay_zero_is_refused(spatial_b
     the planner refuses it by name instead of returning it."""
     from rlplan import planner
 
-    monkeypatch.setattr(planner, "held_rows", lambda backend, q, p: np.array([0.0, 1.0, 1.0]))
+    held_rows = planner.held_rows
+    monkeypatch.setattr(planner, "held_rows", lambda backend, q, p: (np.array([0.0, 1.0, 1.0]), held_rows(backend, q, p)[1]))
     with pytest.raises(PlanError, match=r"segments\[0\]: the reactionless row\(s\) about x"):
         plan_of(spatial_backend, shipped, 1.0)

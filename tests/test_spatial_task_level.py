@@ -66,23 +66,28 @@ def test_an_attitude_knot_reaches_its_goal_attitude_and_angular_velocity():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31), st.integers(6, 16), st.integers(0, 13))
-def test_reactionless_task_rates_are_the_pseudo_inverse_solution_nearest_xi(seed, n, m):
-    """phi_dot = A^+ [u^i; 0] + (E - A^+ A) xi with A = [J_g^i; Htilde_bm], against NumPy's
-    pinv, for random matrices and partitions that leave the system solvable (m + 3 <= n)."""
-    m = min(m, n - 3, 12)
+@given(st.integers(0, 2**31), st.integers(6, 16), st.integers(0, 13), st.sampled_from([(1, 1, 1), (0, 1, 1), (0, 0, 1)]))
+def test_reactionless_task_rates_are_the_pseudo_inverse_solution_nearest_xi(seed, n, m, held):
+    """phi_dot = A^+ [u^i; 0] + (E - A^+ A) xi with A = [J_g^i; Htilde_bm^held], against NumPy's
+    pinv, for random matrices and partitions that leave the system solvable (m + rows <= n);
+    rows not held are rounding-sized (a planar robot's out-of-plane ones) and dropped."""
+    held = np.array(held, dtype=float)
+    m = min(m, n - int(held.sum()), 12)
     rng = np.random.default_rng(seed)
     N = 12
     J, H = rng.normal(size=(N, n)), rng.normal(size=(3, n))
+    H[held == 0] *= 1e-17
     mask = np.zeros(N)
     mask[rng.choice(N, m, replace=False)] = 1
     u, xi = rng.normal(size=N), rng.normal(size=n)
-    symbols = [ca.SX.sym(name, *shape) for name, shape in (("J", (N, n)), ("H", (3, n)), ("m", (N, 1)), ("u", (N, 1)), ("xi", (n, 1)))]
+    symbols = [ca.SX.sym(name, *shape) for name, shape in
+               (("J", (N, n)), ("H", (3, n)), ("m", (N, 1)), ("u", (N, 1)), ("xi", (n, 1)), ("rows", (3, 1)))]
     f = ca.Function("f", symbols, list(reactionless_task_rates(*symbols)))
-    phi_dot, S = (np.asarray(x).ravel() for x in f(J, H, mask, u, xi))
+    phi_dot, S = (np.asarray(x).ravel() for x in f(J, H, mask, u, xi, held))
+    H = H[held > 0]
     A = np.vstack([J[mask > 0], H])
     pinv = np.linalg.pinv(A)
-    expected = pinv @ np.concatenate([u[mask > 0], np.zeros(3)]) + (np.eye(n) - pinv @ A) @ xi
+    expected = pinv @ np.concatenate([u[mask > 0], np.zeros(len(H))]) + (np.eye(n) - pinv @ A) @ xi
     assert np.abs(phi_dot - expected).max() <= 1e-10 * max(1.0, np.abs(expected).max())
     assert np.abs(H @ phi_dot).max() <= 1e-11 * max(1.0, np.abs(phi_dot).max())
     assert np.abs(J[mask > 0] @ phi_dot - u[mask > 0]).max(initial=0) <= 1e-10 * max(1.0, np.abs(u).max())
