@@ -673,9 +673,10 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
     setup_seconds = _time.perf_counter() - started
     solution, stats, solve_seconds = _solve(solver, dict(x0=x0, **bounds))
     stages = [_stage("smooth", stats, solve_seconds)]
-    if options.objective == "energy" and stats.get("success", False) and options.max_time - solve_seconds < ENERGY_MIN_TIME:
-        stages.append({"objective": "energy", "status": f"skipped (less than {ENERGY_MIN_TIME:g} s of max_time left)",
-                       "success": False, "iterations": 0, "seconds": 0.0})
+    left = options.max_time - solve_seconds
+    if options.objective == "energy" and stats.get("success", False) and left < ENERGY_MIN_TIME:
+        skipped = {"return_status": f"skipped (less than {ENERGY_MIN_TIME:g} s of max_time left)", "success": False}
+        stages.append(_stage("energy", skipped, 0.0))
     elif options.objective == "energy" and stats.get("success", False):
         # ∫ τᵀτ dt by the collocation quadrature, from the smooth optimum (a start that already
         # meets every constraint); a trace of the smooth objective keeps w's rates determined.
@@ -683,7 +684,7 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
         # to one at their start). IPOPT's wall-time limit holds for both solves together (the
         # making of the second solver, about 40 s, is not IPOPT's).
         building = _time.perf_counter()
-        remaining = {**settings, "ipopt": {**settings["ipopt"], "max_wall_time": max(options.max_time - solve_seconds, 1e-3)}}
+        remaining = {**settings, "ipopt": {**settings["ipopt"], "max_wall_time": left}}
         energy_solver, energy, stages[0]["energy"] = _energy_solver(t, path, x, g, solver, solution["x"], remaining)
         setup_seconds += _time.perf_counter() - building
         warm = dict(x0=solution["x"], lam_g0=solution["lam_g"], lam_x0=solution["lam_x"], **bounds)

@@ -228,7 +228,7 @@ def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
     nearest ``xi_dot`` (a joint-space velocity): phi_dot = A^+ [u^i; 0] + (E - A^+ A) xi_dot, the
     null-space term being the self-motion the prescription leaves (n - m - rows degrees). The
     rows not prescribed are zero in A = [diag(mask) J_g; Htilde_bm]; the columns of the
-    padding P = [diag(1 - mask); 0] make M = [A, P] full row rank, and with M^T = Q R,
+    padding P = diag(1 - mask, 1 - rows) make M = [A, P] full row rank, and with M^T = Q R,
     A^+ b = Q_n R^-T b and A^+ A = Q_n Q_n^T (Q_n the first n rows of Q), one generated
     function for every partition and no squared condition number. ``rows`` as in
     ``partitioned_rates``: reactionless rows to drop are zeroed and padded alike. Returns

@@ -76,14 +76,10 @@ def matrix_from_rows(values) -> ca.SX:
 # NumPy, for the planners' attitude profiles (rotation vectors r, R = exp([r]x))
 
 def exp_map(r: np.ndarray) -> np.ndarray:
-    """R = exp([r]x) (Rodrigues) of rotation vectors r, (..., 3) -> (..., 3, 3)."""
-    r = np.asarray(r, dtype=float)
-    theta = np.linalg.norm(r, axis=-1)[..., None, None]
-    K = _skew_np(r)
-    small = theta < 1e-6  # the series' next terms are below 1e-18 there
-    a = np.where(small, 1 - theta**2 / 6, np.sin(theta) / np.where(small, 1, theta))
-    b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / np.where(small, 1, theta) ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
+    """R = exp([r]x) (Rodrigues) of rotation vectors r, (..., 3) -> (..., 3, 3):
+    E + sin t / t [r]x + (1 - cos t)/t^2 [r]x^2."""
+    return _rodrigues(r, 1e-6, lambda t: np.sin(t) / t, lambda t: 1 - t**2 / 6,
+                      lambda t: (1 - np.cos(t)) / t**2, lambda t: 0.5 - t**2 / 24)
 
 
 def log_map(R: np.ndarray) -> np.ndarray:
@@ -109,14 +105,19 @@ def log_map(R: np.ndarray) -> np.ndarray:
 def left_jacobian(r: np.ndarray) -> np.ndarray:
     """J_l(r), (..., 3) -> (..., 3, 3): the world-frame angular velocity of R = exp([r]x) R_0
     (R_0 fixed) is omega = J_l(r) rdot; J_l = E + (1 - cos t)/t^2 [r]x + (t - sin t)/t^3 [r]x^2."""
+    return _rodrigues(r, 1e-5, lambda t: (1 - np.cos(t)) / t**2, lambda t: 0.5 - t**2 / 24,
+                      lambda t: (t - np.sin(t)) / t**3, lambda t: 1 / 6 - t**2 / 120)
+
+
+def _rodrigues(r: np.ndarray, small: float, a, a_series, b, b_series) -> np.ndarray:
+    """E + a(t) [r]x + b(t) [r]x^2, t = |r|, with the coefficients' series below ``small``
+    (where their next terms fall below rounding and the closed forms lose digits)."""
     r = np.asarray(r, dtype=float)
     theta = np.linalg.norm(r, axis=-1)[..., None, None]
     K = _skew_np(r)
-    small = theta < 1e-5
-    safe = np.where(small, 1, theta)
-    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(theta)) / safe**2)
-    b = np.where(small, 1 / 6 - theta**2 / 120, (theta - np.sin(theta)) / safe**3)
-    return np.eye(3) + a * K + b * (K @ K)
+    near = theta < small
+    safe = np.where(near, 1.0, theta)
+    return np.eye(3) + np.where(near, a_series(theta), a(safe)) * K + np.where(near, b_series(theta), b(safe)) * (K @ K)
 
 
 def _skew_np(r: np.ndarray) -> np.ndarray:
