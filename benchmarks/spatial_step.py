@@ -8,12 +8,13 @@ Times the generated C of the spatial structure (7, 7) called from a C loop (the 
 ``Function.buffer()`` from Python:
 
 - ``joint_rate``: one evaluation of the joint-level planner's rate (eq 17) with 11 independent
-  joints and 3 dependent ones (``DEPENDENT``): H_b, H_bm, Htilde_bm (3 x 14), the partitioned rates, the base
-  twist from zero momentum and the quaternion's rate;
+  joints and 3 dependent ones (``DEPENDENT``): Htilde_bm (3 x 14) by composite bodies
+  (``rlplan.spatial.reaction_blocks``), the partitioned rates, the base twist from zero
+  momentum and the quaternion's rate;
 - ``task_rate``: one evaluation of the task-level planner's rate with hand 1's pose and hand
-  2's position prescribed (``TASK_INDEPENDENT``): H, J_g (12 x 14), one QR of the padded
-  [J_g^i; Htilde_bm] (``rlplan.model.reactionless_task_rates``), the base twist and the
-  quaternion's rate;
+  2's position prescribed (``TASK_INDEPENDENT``): Htilde_bm, J_r (12 x 14, J_g on reactionless
+  motion), the modified Gram-Schmidt factorisation of [Htilde_bm; J_r^i]
+  (``rlplan.model.reactionless_task_rates``), the base twist and the quaternion's rate;
 - ``joint_chunk``: a Dormand-Prince 5(4) step of that rate (six rate evaluations), per step;
 - ``constraint_matrices``: ``reaction_rows`` + ``jacobians`` (Htilde_bm, J_b, J_m, J_g 12 x 14);
 - ``sim_rate`` and ``forward_dynamics``: the free-floating dynamics (H 20 x 20 solved).

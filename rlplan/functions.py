@@ -13,7 +13,7 @@ import casadi as ca
 from .integration import DOPRI5, chunk, rk_step
 from .model import (
     abs_det_from_qr,
-    base_rates,
+    base_twist,
     expressions,
     kinematics_of,
     partitioned_rates,
@@ -91,7 +91,7 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
     f = {}
     f["inertia"] = _fn(f"{tag}_inertia", {"q": q, "p": p}, {"H": ex.H, "H_b": H_b, "H_bm": H_bm, "H_m": H_m})
     f["velocity_terms"] = _fn(f"{tag}_velocity_terms", {"q": q, "v": v, "p": p}, {"c_b": c_b, "c_m": c_m})
-    f["jacobians"] = _fn(f"{tag}_jacobians", {"q": q, "p": p}, {"J_b": J_b, "J_m": J_m, "J_g": ex.J_g})
+    f["jacobians"] = _fn(f"{tag}_jacobians", {"q": q, "p": p}, {"J_b": J_b, "J_m": J_m, "J_g": ex.J_g, "J_r": ex.J_r})
     f["ee_pose"] = _fn(f"{tag}_ee_pose", {"q": q, "p": p}, {"x_h": ex.x_h})
     f["chain_points"] = _fn(f"{tag}_chain_points", {"q": q, "p": p}, {"points": kin.chain_points(q, p, structure)})
     f["momentum"] = _fn(f"{tag}_momentum", {"q": q, "v": v, "p": p}, {"h": momentum, "T": kinetic})
@@ -122,7 +122,7 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
             Q, R = ex.J_g_qr
             phi_dot = ca.solve(R, Q.T @ xdot)
             phi_dot = phi_dot - ex.Htilde_bm.T @ ca.solve(ex.Htilde_bm @ ex.Htilde_bm.T, ex.Htilde_bm @ phi_dot)
-        v_plan = ca.vertcat(base_rates(ex.H, phi_dot), phi_dot)
+        v_plan = ca.vertcat(base_twist(ex.elimination, phi_dot), phi_dot)
         qdot = kin.configuration_rate(q, v_plan)
         return _fn(name, {"q": q, "w": ca.vertcat(u, xi), "C": constants(mask)}, {"qdot": qdot, "S": S})
 
@@ -132,8 +132,8 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
         # hand's attitude has no coordinates whose rates are omega: the twist coordinates are
         # prescribed in joint space instead, with the self-motion xi_dot in joint space (n)
         u, xi = ca.SX.sym("u", N), ca.SX.sym("xi_dot", n)
-        phi_dot, S_task = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, u, xi, rows)
-        qdot_task = kin.configuration_rate(q, ca.vertcat(base_rates(ex.H, phi_dot), phi_dot))
+        phi_dot, S_task = reactionless_task_rates(ex.J_r, ex.Htilde_bm, mask_t, u, xi, rows)
+        qdot_task = kin.configuration_rate(q, ca.vertcat(base_twist(ex.elimination, phi_dot), phi_dot))
         planners["task"] = _fn(f"{tag}_task_rate", {"q": q, "w": ca.vertcat(u, xi), "C": constants(mask_t)},
                                {"qdot": qdot_task, "S": S_task})
     elif ex.Htilde_bh is not None and N == n:
@@ -148,7 +148,7 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
     # every reactionless row (the planners' own S drops rows that vanish: ``held_rows``)
     indices = {"S_joint": singularity_index(ex.Htilde_bm @ ca.diag(1 - mask_j))}
     if spatial:  # the task-level planner's own index, of [J_g^i; Htilde_bm]
-        indices["S_task"] = reactionless_task_rates(ex.J_g, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]
+        indices["S_task"] = reactionless_task_rates(ex.J_r, ex.Htilde_bm, mask_t, ca.SX.zeros(N), ca.SX.zeros(n))[1]
     elif ex.Htilde_bh is not None:
         indices["S_task"] = singularity_index(ex.Htilde_bh @ ca.diag(1 - mask_t))
     indices["S_J_g"] = abs_det_from_qr(ex.J_g_qr[1]) if ex.J_g_qr is not None else singularity_index(ex.J_g)

@@ -135,13 +135,41 @@ def generalized_jacobian(H: ca.SX, J: ca.SX, kin: ModuleType) -> ca.SX:
     return J_m - J_b @ ca.solve(H_b, H_bm)
 
 
-def reaction_rows(H: ca.SX, kin: ModuleType) -> ca.SX:
-    """Htilde_bm = H_bmomega - H_bc H_bv^-1 H_bmv (eq 3b, read as in NOTES)."""
+@dataclass(frozen=True)
+class BaseElimination:
+    """H_b v_b + H_bm phi_dot = 0 solved by blocks (eq 3b): the base's linear rows first.
+
+    ``Htilde_bm`` = H_bmomega - H_bc V (the reaction rows); ``V`` = H_bv^-1 H_bmv and ``W`` =
+    H_bv^-1 H_bvomega (the base's velocity per joint rate and per base rotation);
+    ``Itilde_b`` = H_bomega - H_bc W (the inertia the base's rotation meets: in 3-D the
+    system's, about its CoM).
+    """
+
+    Htilde_bm: ca.SX
+    V: ca.SX
+    W: ca.SX
+    Itilde_b: ca.SX
+
+
+def base_elimination(H: ca.SX, kin: ModuleType) -> BaseElimination:
+    """``BaseElimination`` from the blocks of H."""
     H_b, H_bm, _ = split_base(H, kin)
     lin = kin.LINEAR_DIM
     H_bv, H_bc = H_b[:lin, :lin], H_b[lin:, :lin]
-    H_bmv, H_bmw = H_bm[:lin, :], H_bm[lin:, :]
-    return H_bmw - H_bc @ ca.solve(H_bv, H_bmv)
+    V, W = ca.solve(H_bv, H_bm[:lin, :]), ca.solve(H_bv, H_b[:lin, lin:])
+    return BaseElimination(H_bm[lin:, :] - H_bc @ V, V, W, H_b[lin:, lin:] - H_bc @ W)
+
+
+def base_twist(e: BaseElimination, phi_dot: ca.SX) -> ca.SX:
+    """The base twist of zero momentum, H_b v_b + H_bm phi_dot = 0 (eq 1), by blocks:
+    omega_b = -Itilde_b^-1 Htilde_bm phi_dot (zero on reactionless motion), v_b = -V phi_dot - W omega_b."""
+    omega_b = -ca.solve(e.Itilde_b, e.Htilde_bm @ phi_dot)
+    return ca.vertcat(-(e.V @ phi_dot) - e.W @ omega_b, omega_b)
+
+
+def reaction_rows(H: ca.SX, kin: ModuleType) -> ca.SX:
+    """Htilde_bm = H_bmomega - H_bc H_bv^-1 H_bmv (eq 3b, read as in NOTES)."""
+    return base_elimination(H, kin).Htilde_bm
 
 
 def task_rows(Htilde_bm: ca.SX, J_g: ca.SX, qr: tuple[ca.SX, ca.SX] | None = None) -> ca.SX:
@@ -219,36 +247,58 @@ def partitioned_rates(A: ca.SX, mask: ca.SX, u: ca.SX, xi_dot: ca.SX, rows: ca.S
     return x_i + x_d + x_null, singularity_index(A_d_padded)
 
 
-def reactionless_task_rates(J_g: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
+def reactionless_jacobian(J: ca.SX, V: ca.SX, kin: ModuleType) -> ca.SX:
+    """J_r = J_m - J_bv V, V = H_bv^-1 H_bmv: J_g on reactionless motion (eq 5, 6, 8, omega_b = 0).
+
+    With Htilde_bm phi_dot = 0 the base does not turn, and zero linear momentum leaves it the
+    velocity -V phi_dot, so J_g phi_dot = J_r phi_dot. In full, J_g = J_r - X Htilde_bm
+    (X = (J_bw - J_bv H_bv^-1 H_bvw) (H_bw - H_bc H_bv^-1 H_bvw)^-1, the block elimination of
+    H_b): [J_g^i; Htilde_bm] is [J_r^i; Htilde_bm] times a unit block-triangular matrix, so the
+    two have the same solutions and the same S, and J_r needs no solve with H_b.
+    """
+    return J[:, kin.BASE_DOF:] - J[:, :kin.LINEAR_DIM] @ V
+
+
+def reactionless_task_rates(J_r: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
                             xi_dot: ca.SX, rows: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """Joint rates that give the prescribed end-effector twist coordinates and no base rotation
-    (eq 7, 15 for arms of any redundancy): A phi_dot = [u^i; 0] with A = [J_g^i; Htilde_bm].
+    (eq 7, 15 for arms of any redundancy): A phi_dot = [0; u^i] with A = [Htilde_bm; J_g^i].
 
+    ``J_r`` is J_g or ``reactionless_jacobian`` (the same solutions and S, fewer operations).
     ``mask`` is 1 at the prescribed twist coordinates (taking ``u``). Of the solutions, the one
-    nearest ``xi_dot`` (a joint-space velocity): phi_dot = A^+ [u^i; 0] + (E - A^+ A) xi_dot, the
-    null-space term being the self-motion the prescription leaves (n - m - rows degrees). The
-    rows not prescribed are zero in A = [diag(mask) J_g; Htilde_bm]; the columns of the
-    padding P = diag(1 - mask, 1 - rows) make M = [A, P] full row rank, and with M^T = Q R,
-    A^+ b = Q_n R^-T b and A^+ A = Q_n Q_n^T (Q_n the first n rows of Q), one generated
-    function for every partition and no squared condition number. ``rows`` as in
-    ``partitioned_rates``: reactionless rows to drop are zeroed and padded alike. Returns
-    (phi_dot, S = sqrt(det(A^i A^iT)) = prod |R_jj|, eq 14); with more rows held and
-    prescribed than joints, A^i has no full row rank and S vanishes (to rounding), which the
-    planners stop on.
+    nearest ``xi_dot`` (a joint-space velocity): phi_dot = A^+ [0; u^i] + (E - A^+ A) xi_dot, the
+    null-space term being the self-motion the prescription leaves (n - m - rows degrees).
+    ``rows`` as in ``partitioned_rates``: reactionless rows to drop. One generated function
+    serves every partition: modified Gram-Schmidt on A's rows, A^T = Q R, with a row not
+    prescribed (or dropped) zero, so that its q is zero and its R_jj is set to 1; then
+    A^+ b = Q R^-T b and A^+ A = Q Q^T. The rows of Htilde_bm come first, so that their q span
+    its row space, and a last projection on their complement keeps the motion reactionless to
+    rounding whatever A's conditioning near a singularity. Returns (phi_dot,
+    S = sqrt(det(A^i A^iT)) = prod R_jj, eq 14); with more rows held and prescribed than
+    joints, A^i has no full row rank and S vanishes (to rounding), which the planners stop on.
     """
-    n, k = J_g.shape[1], Htilde_bm.shape[0]
+    k = Htilde_bm.shape[0]
     held = ca.SX.ones(k) if rows is None else rows
-    Htilde_bm = ca.diag(held) @ Htilde_bm
-    A = ca.vertcat(ca.diag(mask) @ J_g, Htilde_bm)
-    padding = ca.diagcat(ca.diag(1 - mask), ca.diag(1 - held))
-    Q, R = ca.qr(ca.horzcat(A, padding).T)
-    Q_n = Q[:n, :]
-    phi_dot = Q_n @ ca.solve(R.T, ca.vertcat(mask * u, ca.SX.zeros(k)))
-    phi_dot = phi_dot + xi_dot - Q_n @ (Q_n.T @ xi_dot)
-    # the solve loses digits with A's conditioning near a singularity; the projection onto
-    # null(Htilde_bm) keeps the motion reactionless to rounding whatever the conditioning
-    phi_dot = phi_dot - Htilde_bm.T @ ca.solve(Htilde_bm @ Htilde_bm.T + ca.diag(1 - held), Htilde_bm @ phi_dot)
-    return phi_dot, abs_det_from_qr(R)
+    columns = [held[i] * Htilde_bm[i, :].T for i in range(k)] + [mask[i] * J_r[i, :].T for i in range(J_r.shape[0])]
+    taken = ca.vertcat(held, mask)
+    b = ca.vertcat(ca.SX.zeros(k), mask * u)
+    q, y, S = [], [], 1
+    for j, a in enumerate(columns):
+        # a's component orthogonal to the earlier q, and R^-T b by forward substitution alongside
+        c = b[j]
+        for i in range(j):
+            r_ij = ca.dot(q[i], a)
+            a = a - r_ij * q[i]
+            c = c - r_ij * y[i]
+        # 1 at a row not taken (a = 0 there), and a derivative everywhere a is not zero
+        r_jj = ca.sqrt(ca.sumsqr(a) + (1 - taken[j]))
+        q.append(a / r_jj)
+        y.append(c / r_jj)
+        S = S * r_jj
+    Q = ca.horzcat(*q)
+    phi_dot = xi_dot + Q @ (ca.vertcat(*y) - Q.T @ xi_dot)
+    Q_h = Q[:, :k]
+    return phi_dot - Q_h @ (Q_h.T @ phi_dot), S
 
 
 def base_rates(H: ca.SX, phi_dot: ca.SX) -> ca.SX:
@@ -267,7 +317,11 @@ class Expressions:
     H: ca.SX
     J: ca.SX
     J_g: ca.SX
+    #: ``reactionless_jacobian``: J_g on reactionless motion, for the spatial task level
+    J_r: ca.SX
     Htilde_bm: ca.SX
+    #: the base's blocks eliminated: ``base_twist`` of a joint motion
+    elimination: BaseElimination
     Htilde_bh: ca.SX | None
     x_h: ca.SX
     #: (Q, R) of J_g when it is square: one factorisation serves J_g^-1, J_g^-T and S(J_g)
@@ -281,8 +335,13 @@ def expressions(structure: tuple[int, ...] | SpatialStructure) -> Expressions:
     H = mass_matrix(sym.q, sym.p, structure)
     J = kin.ee_twist_jacobian(sym.q, sym.p, structure)
     J_g = generalized_jacobian(H, J, kin)
-    Htilde_bm = reaction_rows(H, kin)
+    if hasattr(kin, "reaction_blocks"):  # in 3-D by composite bodies, without H
+        elimination = BaseElimination(*kin.reaction_blocks(sym.q, sym.p, structure))
+    else:
+        elimination = base_elimination(H, kin)
+    Htilde_bm = elimination.Htilde_bm
     n, N = sum(structure), kin.TASK_DIM * len(structure)
     J_g_qr = ca.qr(J_g) if N == n else None
     Htilde_bh = task_rows(Htilde_bm, J_g, J_g_qr) if N >= n else None
-    return Expressions(structure, sym, H, J, J_g, Htilde_bm, Htilde_bh, kin.ee_pose(sym.q, sym.p, structure), J_g_qr)
+    return Expressions(structure, sym, H, J, J_g, reactionless_jacobian(J, elimination.V, kin), Htilde_bm, elimination,
+                       Htilde_bh, kin.ee_pose(sym.q, sym.p, structure), J_g_qr)

@@ -200,6 +200,41 @@ def bodies(q: ca.SX, p: ca.SX, structure: SpatialStructure) -> list[Body]:
     return out
 
 
+def reaction_blocks(q: ca.SX, p: ca.SX, structure: SpatialStructure) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """(Htilde_bm, V, W, Itilde_b) of H_b's block elimination (eq 3b) by composite bodies,
+    without the mass matrix: ``rlplan.model.BaseElimination``.
+
+    A unit rate of joint j, the base held, turns the links outboard of it (composite mass M,
+    first moment s and inertia K about the base's CoM r_b) about the axis z through p: their
+    linear momentum is z x (s - M d) and their angular momentum about r_b is K z - s x (z x d),
+    d = p - r_b: the columns of H_bmv and H_bmw. With H_bv = M_total E, H_bc = [s_total]x and
+    c = s_total / M_total (the system's CoM from r_b): V = H_bmv / M_total, W = -[c]x,
+    Htilde_bm = H_bmw - c x H_bmv (the angular momentum about the system's CoM) and Itilde_b
+    = H_bw - M_total [c]x^T [c]x (the inertia about it). Tip to root, each link is added to the
+    composite once: O(n) work where the rows of H take a product of Jacobians per body.
+    """
+    base_mass, base_inertia, arms = unpack(p, structure)
+    r_b, R_b = q[0:3], rotation_matrix(q[3:7])
+    linear, angular = [], []
+    mass, first_moment, inertia_about_base = base_mass, 0, R_b @ base_inertia @ R_b.T
+    for arm, chain in zip(arms, _arm_chains(q, p, structure)):
+        M, s, K = 0, ca.SX.zeros(3), ca.SX.zeros(3, 3)
+        columns = []
+        for (_, _, m, _, inertia), R, com, joint in reversed(list(zip(arm.links, chain.rotations, chain.coms, chain.joints))):
+            rho = com - r_b
+            M, s = M + m, s + m * rho
+            K = K + R @ inertia @ R.T + m * (ca.dot(rho, rho) * ca.SX.eye(3) - rho @ rho.T)
+            z, d = joint.axis, joint.position - r_b
+            columns.append((ca.cross(z, s - M * d), K @ z - ca.cross(s, ca.cross(z, d))))
+        linear += [L for L, _ in reversed(columns)]
+        angular += [h for _, h in reversed(columns)]
+        mass, first_moment, inertia_about_base = mass + M, first_moment + s, inertia_about_base + K
+    H_bmv, H_bmw = ca.horzcat(*linear), ca.horzcat(*angular)
+    c = first_moment / mass
+    W = -skew(c)
+    return H_bmw - skew(c) @ H_bmv, H_bmv / mass, W, inertia_about_base + mass * (W @ W)
+
+
 def body_jacobians(body: Body, q: ca.SX) -> tuple[ca.SX, ca.SX]:
     """(J_v, J_omega) of a body's CoM velocity and angular velocity with respect to v."""
     return body.J_v, body.J_w

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -16,7 +17,7 @@ from rlplan import planar as planar_kinematics
 from rlplan import spatial as spatial_kinematics
 from rlplan.backend import load_backend
 from rlplan.functions import build_functions
-from rlplan.model import SYMBOLS
+from rlplan.model import SYMBOLS, base_elimination, base_twist, expressions, reactionless_task_rates
 from rlplan.spatial_robot import SpatialStructure, from_planar
 from spatial_robots import random_spatial_robot, random_spatial_state, spatial_cases
 
@@ -230,6 +231,58 @@ def test_reaction_null_space_gives_zero_base_angular_velocity(case):
     assert np.abs(omega_b).max() <= 1e-12 * max(1.0, np.abs(phi_dot).max())
     # and without the projection the base does turn
     assert np.abs(zero_momentum_velocity(b, p, q, v[6:])[3:6]).max() > 1e-6 * np.abs(Ht @ v[6:]).max() / np.abs(Ht).max()
+
+
+@settings(max_examples=20, deadline=None)
+@given(spatial_cases())
+def test_composite_body_reaction_rows_are_those_of_the_mass_matrix(case):
+    """Htilde_bm, V, W and Itilde_b by composite bodies (``spatial.reaction_blocks``) against
+    the blocks of H = sum of Jacobian products (eq 3b, ``model.base_elimination``), and the base
+    twist by blocks against the solve with H_b."""
+    robot, seed = case
+    q, v = random_spatial_state(robot, seed)
+    ex, kin = expressions(robot.structure), spatial_kinematics
+    from_H = base_elimination(ex.H, kin)
+    blocks = [*kin.reaction_blocks(ex.sym.q, ex.sym.p, robot.structure), from_H.Htilde_bm, from_H.V, from_H.W, from_H.Itilde_b]
+    values = [np.asarray(x) for x in ca.Function("f", [ex.sym.q, ex.sym.p], blocks)(q, robot.parameters())]
+    for name, mine, theirs in zip(("Htilde_bm", "V", "W", "Itilde_b"), values[:4], values[4:]):
+        assert np.abs(mine - theirs).max() <= 1e-13 * np.abs(theirs).max(), name
+    phi_dot = ca.SX.sym("phi_dot", robot.n_joints)
+    twist = ca.Function("g", [ex.sym.q, ex.sym.p, phi_dot], [base_twist(ex.elimination, phi_dot)])
+    expected = zero_momentum_velocity(in_process(robot.structure), robot.parameters(), q, v[6:])[:6]
+    mine = np.asarray(twist(q, robot.parameters(), v[6:])).ravel()
+    assert np.abs(mine - expected).max() <= 1e-12 * np.abs(expected).max()
+
+
+@settings(max_examples=20, deadline=None)
+@given(spatial_cases())
+def test_the_reactionless_jacobian_is_J_g_on_reactionless_motion_with_the_same_task_rates(case):
+    """J_r phi_dot = J_g phi_dot whenever Htilde_bm phi_dot = 0, and not otherwise; so
+    [J_r^i; Htilde_bm] gives the task level the rates and the S of [J_g^i; Htilde_bm] (a unit
+    block-triangular factor between them)."""
+    robot, seed = case
+    q, v = random_spatial_state(robot, seed)
+    b, p = in_process(robot.structure), robot.parameters()
+    J = evaluate(b, "jacobians", q=q, p=p)
+    Ht = evaluate(b, "reaction_rows", q=q, p=p)["Htilde_bm"]
+    reactionless = v[6:] - np.linalg.pinv(Ht) @ (Ht @ v[6:])
+    scale = np.abs(J["J_g"]).max() * np.abs(v[6:]).max()
+    assert np.abs((J["J_r"] - J["J_g"]) @ reactionless).max() <= 1e-12 * scale
+    assert np.abs((J["J_r"] - J["J_g"]) @ v[6:]).max() > 1e-6 * np.abs(Ht @ v[6:]).max() / np.abs(Ht).max() * np.abs(J["J_g"]).max()
+    n, N = robot.n_joints, J["J_g"].shape[0]
+    if n < 4:
+        return  # no twist coordinate can be prescribed on top of the 3 reactionless rows
+    rng = np.random.default_rng(seed)
+    mask = np.zeros(N)
+    mask[rng.choice(N, rng.integers(1, n - 2), replace=False)] = 1
+    u, xi = rng.normal(size=N), rng.normal(size=n)
+    m, uu, xx = ca.SX.sym("m", N), ca.SX.sym("u", N), ca.SX.sym("xi", n)
+    by = {name: ca.Function("f", [m, uu, xx], list(reactionless_task_rates(ca.DM(J[name]), ca.DM(Ht), m, uu, xx)))
+          for name in ("J_g", "J_r")}
+    (phi_g, S_g), (phi_r, S_r) = ([np.asarray(x).ravel() for x in by[name](mask, u, xi)] for name in ("J_g", "J_r"))
+    assert S_g[0] > 1e-9
+    assert S_r[0] == pytest.approx(S_g[0], rel=1e-9)
+    assert np.abs(phi_r - phi_g).max() <= 1e-9 * max(1.0, np.abs(phi_g).max())
 
 
 @settings(max_examples=30)
