@@ -16,7 +16,7 @@ Times the generated C of the spatial structure (7, 7) called from a C loop (the 
   motion), the modified Gram-Schmidt factorisation of [Htilde_bm; J_r^i]
   (``rlplan.model.reactionless_task_rates``), the base twist and the quaternion's rate;
 - ``joint_chunk``: a Dormand-Prince 5(4) step of that rate (six rate evaluations), per step;
-- ``constraint_matrices``: ``reaction_rows`` + ``jacobians`` (Htilde_bm, J_b, J_m, J_g 12 x 14);
+- ``constraint_matrices``: ``reaction_rows`` + ``jacobians`` (Htilde_bm, J_b, J_m, J_g and J_r 12 x 14);
 - ``sim_rate`` and ``forward_dynamics``: the free-floating dynamics (H 20 x 20 solved).
 
 The issue's target is a planner step within 5 us, held against both rates.

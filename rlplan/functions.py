@@ -91,7 +91,8 @@ def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, 
     f = {}
     f["inertia"] = _fn(f"{tag}_inertia", {"q": q, "p": p}, {"H": ex.H, "H_b": H_b, "H_bm": H_bm, "H_m": H_m})
     f["velocity_terms"] = _fn(f"{tag}_velocity_terms", {"q": q, "v": v, "p": p}, {"c_b": c_b, "c_m": c_m})
-    f["jacobians"] = _fn(f"{tag}_jacobians", {"q": q, "p": p}, {"J_b": J_b, "J_m": J_m, "J_g": ex.J_g, "J_r": ex.J_r})
+    jacobians = {"J_b": J_b, "J_m": J_m, "J_g": ex.J_g, **({"J_r": ex.J_r} if ex.J_r is not None else {})}
+    f["jacobians"] = _fn(f"{tag}_jacobians", {"q": q, "p": p}, jacobians)
     f["ee_pose"] = _fn(f"{tag}_ee_pose", {"q": q, "p": p}, {"x_h": ex.x_h})
     f["chain_points"] = _fn(f"{tag}_chain_points", {"q": q, "p": p}, {"points": kin.chain_points(q, p, structure)})
     f["momentum"] = _fn(f"{tag}_momentum", {"q": q, "v": v, "p": p}, {"h": momentum, "T": kinetic})

@@ -253,8 +253,10 @@ def reactionless_jacobian(J: ca.SX, V: ca.SX, kin: ModuleType) -> ca.SX:
     With Htilde_bm phi_dot = 0 the base does not turn, and zero linear momentum leaves it the
     velocity -V phi_dot, so J_g phi_dot = J_r phi_dot. In full, J_g = J_r - X Htilde_bm
     (X = (J_bw - J_bv H_bv^-1 H_bvw) (H_bw - H_bc H_bv^-1 H_bvw)^-1, the block elimination of
-    H_b): [J_g^i; Htilde_bm] is [J_r^i; Htilde_bm] times a unit block-triangular matrix, so the
-    two have the same solutions and the same S, and J_r needs no solve with H_b.
+    H_b): [J_g^i; Htilde_bm] is a unit block-triangular matrix times [J_r^i; Htilde_bm], so the
+    two have the same solutions and the same S, and J_r needs no solve with H_b. With reactionless
+    rows dropped (``rows``) this holds to the size of the dropped rows, which the planners keep
+    below 1e-12 of the others at a segment's start (``rlplan.planner.held_rows``).
     """
     return J[:, kin.BASE_DOF:] - J[:, :kin.LINEAR_DIM] @ V
 
@@ -317,8 +319,8 @@ class Expressions:
     H: ca.SX
     J: ca.SX
     J_g: ca.SX
-    #: ``reactionless_jacobian``: J_g on reactionless motion, for the spatial task level
-    J_r: ca.SX
+    #: ``reactionless_jacobian``: J_g on reactionless motion, for the spatial task level (3-D only)
+    J_r: ca.SX | None
     Htilde_bm: ca.SX
     #: the base's blocks eliminated: ``base_twist`` of a joint motion
     elimination: BaseElimination
@@ -335,13 +337,14 @@ def expressions(structure: tuple[int, ...] | SpatialStructure) -> Expressions:
     H = mass_matrix(sym.q, sym.p, structure)
     J = kin.ee_twist_jacobian(sym.q, sym.p, structure)
     J_g = generalized_jacobian(H, J, kin)
-    if hasattr(kin, "reaction_blocks"):  # in 3-D by composite bodies, without H
-        elimination = BaseElimination(*kin.reaction_blocks(sym.q, sym.p, structure))
+    spatial_robot = kin is spatial
+    if spatial_robot:  # by composite bodies, without H
+        elimination = BaseElimination(*spatial.reaction_blocks(sym.q, sym.p, structure))
     else:
         elimination = base_elimination(H, kin)
     Htilde_bm = elimination.Htilde_bm
     n, N = sum(structure), kin.TASK_DIM * len(structure)
     J_g_qr = ca.qr(J_g) if N == n else None
     Htilde_bh = task_rows(Htilde_bm, J_g, J_g_qr) if N >= n else None
-    return Expressions(structure, sym, H, J, J_g, reactionless_jacobian(J, elimination.V, kin), Htilde_bm, elimination,
+    return Expressions(structure, sym, H, J, J_g, reactionless_jacobian(J, elimination.V, kin) if spatial_robot else None, Htilde_bm, elimination,
                        Htilde_bh, kin.ee_pose(sym.q, sym.p, structure), J_g_qr)

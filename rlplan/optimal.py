@@ -633,6 +633,15 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
 #: 15.6-16.8 ms instead of 23.8-25.6 ms, the whole solve 10 % faster (2026-12-16); at mu_init 0.1
 #: the rounding changes the path (181 iterations instead of 163, the same optimum, 13.1 s against 13.5 s)
 MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
+#: a first solve (from a strategy's plan or cold) leaves each barrier subproblem at 100 times
+#: the barrier parameter (IPOPT: 10) and pushes its start only 1e-4 into the inequalities
+#: (IPOPT: 1e-2). At the defaults the start sits deep inside the 3,048 margin rows, and the
+#: first barrier phase (0.1) took 93 of III-C's 170 cold iterations. Measured 2026-12-17 on
+#: III-C and its neighbours (spin 0.01-0.04 rad/s), from C and cold, 12 solves (README): IPOPT
+#: time 326 s in all against 401 s, faster in 9 of 12, a lower optimum in 4 and a higher one in
+#: 2 (+4 %, +11 %); III-C itself cold in 117 iterations against 170 and from C in 112 against
+#: 181, to the same optima. Not uniform: cold at 0.01 rad/s took 831 iterations against 172.
+FIRST_SOLVE = {"barrier_tol_factor": 100.0, "bound_push": 1e-4, "bound_frac": 1e-4}
 #: the derivative functions CasADi generates when it makes a solver, and the options that hand them to another
 DERIVATIVES = {"nlp_grad_f": "grad_f", "nlp_jac_g": "jac_g", "nlp_hess_l": "hess_lag"}
 
@@ -658,7 +667,7 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     and stays monotone: IPOPT's default of 0.1, or the adaptive rule, would push the iterate off
     the optimum it is to correct."""
     adaptive = {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {}
-    barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive}
+    barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive, **FIRST_SOLVE}
     return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp), "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
         "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier}})

@@ -9,7 +9,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import random_state, robots
@@ -255,33 +255,35 @@ def test_composite_body_reaction_rows_are_those_of_the_mass_matrix(case):
 
 
 @settings(max_examples=20, deadline=None)
-@given(spatial_cases())
+@given(spatial_cases(structures=((3, 2), (2, 1, 1))))
 def test_the_reactionless_jacobian_is_J_g_on_reactionless_motion_with_the_same_task_rates(case):
     """J_r phi_dot = J_g phi_dot whenever Htilde_bm phi_dot = 0, and not otherwise; so
     [J_r^i; Htilde_bm] gives the task level the rates and the S of [J_g^i; Htilde_bm] (a unit
-    block-triangular factor between them)."""
+    block-triangular factor between them). Robots of 4 and 5 joints: 1 or 2 coordinates can be
+    prescribed on top of the 3 reactionless rows."""
     robot, seed = case
     q, v = random_spatial_state(robot, seed)
     b, p = in_process(robot.structure), robot.parameters()
     J = evaluate(b, "jacobians", q=q, p=p)
     Ht = evaluate(b, "reaction_rows", q=q, p=p)["Htilde_bm"]
     reactionless = v[6:] - np.linalg.pinv(Ht) @ (Ht @ v[6:])
+    assert np.abs(reactionless).max() > 1e-3 * np.abs(v[6:]).max()  # not trivially zero
     scale = np.abs(J["J_g"]).max() * np.abs(v[6:]).max()
     assert np.abs((J["J_r"] - J["J_g"]) @ reactionless).max() <= 1e-12 * scale
     assert np.abs((J["J_r"] - J["J_g"]) @ v[6:]).max() > 1e-6 * np.abs(Ht @ v[6:]).max() / np.abs(Ht).max() * np.abs(J["J_g"]).max()
-    n, N = robot.n_joints, J["J_g"].shape[0]
-    if n < 4:
-        return  # no twist coordinate can be prescribed on top of the 3 reactionless rows
     rng = np.random.default_rng(seed)
+    n, N = robot.n_joints, J["J_g"].shape[0]
     mask = np.zeros(N)
     mask[rng.choice(N, rng.integers(1, n - 2), replace=False)] = 1
+    A = np.vstack([J["J_g"][mask > 0], Ht])
+    hadamard = np.prod(np.linalg.norm(A, axis=1))  # S <= the product of the rows' norms
+    assume(np.sqrt(np.linalg.det(A @ A.T)) > 1e-6 * hadamard)  # not near a singularity
     u, xi = rng.normal(size=N), rng.normal(size=n)
     m, uu, xx = ca.SX.sym("m", N), ca.SX.sym("u", N), ca.SX.sym("xi", n)
     by = {name: ca.Function("f", [m, uu, xx], list(reactionless_task_rates(ca.DM(J[name]), ca.DM(Ht), m, uu, xx)))
           for name in ("J_g", "J_r")}
     (phi_g, S_g), (phi_r, S_r) = ([np.asarray(x).ravel() for x in by[name](mask, u, xi)] for name in ("J_g", "J_r"))
-    assert S_g[0] > 1e-9
-    assert S_r[0] == pytest.approx(S_g[0], rel=1e-9)
+    assert abs(S_r[0] - S_g[0]) <= 1e-12 * hadamard
     assert np.abs(phi_r - phi_g).max() <= 1e-9 * max(1.0, np.abs(phi_g).max())
 
 
