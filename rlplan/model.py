@@ -294,7 +294,9 @@ def reactionless_task_rates(J_r: ca.SX, Htilde_bm: ca.SX, mask: ca.SX, u: ca.SX,
             c = c - r_ij * y[i]
         # 1 at a row not taken (a = 0 there), and a derivative everywhere a is not zero
         r_jj = ca.sqrt(ca.sumsqr(a) + (1 - taken[j]))
-        q.append(a / r_jj)
+        # a taken row that is exactly dependent (a = 0: a planar robot's out-of-plane rows, all
+        # held) gives q = 0 rather than 0/0, so that S is 0, not NaN
+        q.append(a / ca.if_else(r_jj > 0, r_jj, 1))
         y.append(c / r_jj)
         S = S * r_jj
     Q = ca.horzcat(*q)

@@ -94,6 +94,23 @@ def test_reactionless_task_rates_are_the_pseudo_inverse_solution_nearest_xi(seed
     assert S[0] == pytest.approx(np.sqrt(np.linalg.det(A @ A.T)), rel=1e-9)
 
 
+def test_an_exactly_dependent_row_gives_S_zero_not_nan():
+    """A reactionless row that is exactly zero and still held (a planar robot's out-of-plane
+    rows in the singularity index, which holds every row) makes S 0, not NaN."""
+    rng = np.random.default_rng(3)
+    n, N = 9, 12
+    J, H = rng.normal(size=(N, n)), rng.normal(size=(3, n))
+    H[1] = 0.0
+    mask = np.zeros(N)
+    mask[[0, 4, 7]] = 1
+    symbols = [ca.SX.sym(name, *shape) for name, shape in (("J", (N, n)), ("H", (3, n)), ("m", (N, 1)), ("u", (N, 1)), ("xi", (n, 1)))]
+    S = ca.Function("f", symbols, [reactionless_task_rates(*symbols)[1]])(J, H, mask, rng.normal(size=N), rng.normal(size=n))
+    assert float(S) == 0.0
+    H[1] = rng.normal(size=n)  # and the same rows, all independent, give S > 0
+    S = ca.Function("f", symbols, [reactionless_task_rates(*symbols)[1]])(J, H, mask, rng.normal(size=N), rng.normal(size=n))
+    assert float(S) > 1e-3
+
+
 def test_the_degree_of_redundancy_bounds_the_prescribed_coordinates(shipped):
     structure = shipped.robot.structure
     assert max_independent("task", structure) == 11 and max_independent("joint", structure) == 11
