@@ -426,8 +426,9 @@ def parser() -> argparse.ArgumentParser:
                    help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
     p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
     p.add_argument("--mu-init", type=float, default=0.1,
-                   help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; on III-C 0.01 "
-                        "takes about half the iterations, but in one neighbouring case found a worse optimum)")
+                   help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; measured before the "
+                        "current barrier settings, 0.01 took about half the iterations on III-C, but in one "
+                        "neighbouring case found a worse optimum)")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
     p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")

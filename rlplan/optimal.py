@@ -158,12 +158,14 @@ class OptimalOptions:
     plan over it is solved again with the bound lowered; None: not imposed (nor under computed
     torque, which does not lag); orientation : {arm index: angle (rad)} wanted at capture,
     weighted by ``orientation_weight``; mu_strategy : IPOPT's barrier rule, "monotone" or
-    "adaptive" (with the probing oracle: on III-C from strategy C 63 iterations instead of 177
-    to the same optimum, but in the III-C sweep it failed at 0.04 rad/s, 90 s, where the
-    monotone rule converges); mu_init : IPOPT's first barrier parameter for a solve from a
+    "adaptive" (with the probing oracle; measured 2026-12-16, before FIRST_SOLVE: on III-C from
+    strategy C 63 iterations instead of 177 to the same optimum, but in the III-C sweep it failed
+    at 0.04 rad/s, 90 s, where the monotone rule converges; FIRST_SOLVE's barrier_tol_factor
+    governs the monotone rule only); mu_init : IPOPT's first barrier parameter for a solve from a
     strategy's plan or from cold (a solve from a neighbour's optimum, and every re-solve, starts
-    at 1e-6; 0.01 took about half the iterations to the same optimum on III-C from C and cold,
-    but from C at 0.035 rad/s 421 against 154 to a worse one, so 0.1 stays); max_time : per solve, IPOPT's
+    at 1e-6; measured 2026-12-16, before FIRST_SOLVE: 0.01 took about half the iterations to the
+    same optimum on III-C from C and cold, but from C at 0.035 rad/s 421 against 154 to a worse
+    one, so 0.1 stays); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -634,13 +636,13 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
 #: the rounding changes the path (181 iterations instead of 163, the same optimum, 13.1 s against 13.5 s)
 MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
 #: a first solve (from a strategy's plan or cold) leaves each barrier subproblem at 100 times
-#: the barrier parameter (IPOPT: 10) and pushes its start only 1e-4 into the inequalities
-#: (IPOPT: 1e-2). At the defaults the start sits deep inside the 3,048 margin rows, and the
+#: the barrier parameter (IPOPT: 10; the monotone rule's, the default mu_strategy) and pushes
+#: its start only 1e-4 into the inequalities (IPOPT: 1e-2). At the defaults the start sits deep inside the 3,048 margin rows, and the
 #: first barrier phase (0.1) took 93 of III-C's 170 cold iterations. Measured 2026-12-17 on
 #: III-C and its neighbours (spin 0.01-0.04 rad/s), from C and cold, 12 solves (README): IPOPT
-#: time 326 s in all against 401 s, faster in 9 of 12, a lower optimum in 4 and a higher one in
-#: 2 (+4 %, +11 %); III-C itself cold in 117 iterations against 170 and from C in 112 against
-#: 181, to the same optima. Not uniform: cold at 0.01 rad/s took 831 iterations against 172.
+#: time 312 s in all against 351 s, faster in 10 of 12, a lower optimum in 3 and a higher one in
+#: 1 (+4 %); III-C itself cold in 117 iterations against 170 and from C in 112 against 181, to
+#: the same optima. Not uniform: cold at 0.01 rad/s took 831 iterations against 172.
 FIRST_SOLVE = {"barrier_tol_factor": 100.0, "bound_push": 1e-4, "bound_frac": 1e-4}
 #: the derivative functions CasADi generates when it makes a solver, and the options that hand them to another
 DERIVATIVES = {"nlp_grad_f": "grad_f", "nlp_jac_g": "jac_g", "nlp_hess_l": "hess_lag"}
@@ -828,7 +830,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     or the OptimalResult (or its ``optimum``) of a neighbouring case (same robot shape and
     intervals, e.g. the previous case of a trade study), whose nodes start IPOPT with a small
     barrier a few iterations from this case's optimum (14 against 153-181 from strategy C, spin
-    0.02 to 0.021 rad/s); otherwise ``cold_start``. ``progress(iteration)`` is called when
+    0.02 to 0.021 rad/s, before FIRST_SOLVE; in the 2026-12-17 trade study a median of 1.25 s
+    against 15.3 s); otherwise ``cold_start``. ``progress(iteration)`` is called when
     IPOPT returns.
     """
     setup_started = time.perf_counter()
