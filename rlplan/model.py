@@ -348,5 +348,6 @@ def expressions(structure: tuple[int, ...] | SpatialStructure) -> Expressions:
     n, N = sum(structure), kin.TASK_DIM * len(structure)
     J_g_qr = ca.qr(J_g) if N == n else None
     Htilde_bh = task_rows(Htilde_bm, J_g, J_g_qr) if N >= n else None
-    return Expressions(structure, sym, H, J, J_g, reactionless_jacobian(J, elimination.V, kin) if spatial_robot else None, Htilde_bm, elimination,
-                       Htilde_bh, kin.ee_pose(sym.q, sym.p, structure), J_g_qr)
+    J_r = reactionless_jacobian(J, elimination.V, kin) if spatial_robot else None
+    return Expressions(structure, sym, H, J, J_g, J_r, Htilde_bm, elimination, Htilde_bh,
+                       kin.ee_pose(sym.q, sym.p, structure), J_g_qr)

@@ -637,8 +637,9 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
 MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
 #: a first solve (from a strategy's plan or cold) leaves each barrier subproblem at 100 times
 #: the barrier parameter (IPOPT: 10; the monotone rule's, the default mu_strategy) and pushes
-#: its start only 1e-4 into the inequalities (IPOPT: 1e-2). At the defaults the start sits deep inside the 3,048 margin rows, and the
-#: first barrier phase (0.1) took 93 of III-C's 170 cold iterations. Measured 2026-12-17 on
+#: its start only 1e-4 into the inequalities (IPOPT: 1e-2). At the defaults the start sits
+#: deep inside the 3,048 margin rows, and the first barrier phase (0.1) took 93 of III-C's 170
+#: cold iterations. Measured 2026-12-17 on
 #: III-C and its neighbours (spin 0.01-0.04 rad/s), from C and cold, 12 solves (README): IPOPT
 #: time 312 s in all against 351 s, faster in 10 of 12, a lower optimum in 3 and a higher one in
 #: 1 (+4 %); III-C itself cold in 117 iterations against 170 and from C in 112 against 181, to

@@ -213,26 +213,26 @@ def reaction_blocks(q: ca.SX, p: ca.SX, structure: SpatialStructure) -> tuple[ca
     = H_bw - M_total [c]x^T [c]x (the inertia about it). Tip to root, each link is added to the
     composite once: O(n) work where the rows of H take a product of Jacobians per body.
     """
-    base_mass, base_inertia, arms = unpack(p, structure)
-    r_b, R_b = q[0:3], rotation_matrix(q[3:7])
+    base, *links = bodies(q, p, structure)  # their masses, CoMs and world-axis inertias
+    r_b = q[0:3]
     linear, angular = [], []
-    mass, first_moment, inertia_about_base = base_mass, 0, R_b @ base_inertia @ R_b.T
-    for arm, chain in zip(arms, _arm_chains(q, p, structure)):
+    mass, first_moment, inertia_about_base = base.mass, 0, base.inertia
+    for chain in _arm_chains(q, p, structure):
+        arm, links = links[: len(chain.joints)], links[len(chain.joints) :]
         M, s, K = 0, ca.SX.zeros(3), ca.SX.zeros(3, 3)
         columns = []
-        for (_, _, m, _, inertia), R, com, joint in reversed(list(zip(arm.links, chain.rotations, chain.coms, chain.joints))):
-            rho = com - r_b
-            M, s = M + m, s + m * rho
-            K = K + R @ inertia @ R.T + m * (ca.dot(rho, rho) * ca.SX.eye(3) - rho @ rho.T)
+        for body, joint in reversed(list(zip(arm, chain.joints))):
+            rho = body.position - r_b
+            M, s = M + body.mass, s + body.mass * rho
+            K = K + body.inertia + body.mass * (ca.dot(rho, rho) * ca.SX.eye(3) - rho @ rho.T)
             z, d = joint.axis, joint.position - r_b
             columns.append((ca.cross(z, s - M * d), K @ z - ca.cross(s, ca.cross(z, d))))
         linear += [L for L, _ in reversed(columns)]
         angular += [h for _, h in reversed(columns)]
         mass, first_moment, inertia_about_base = mass + M, first_moment + s, inertia_about_base + K
     H_bmv, H_bmw = ca.horzcat(*linear), ca.horzcat(*angular)
-    c = first_moment / mass
-    W = -skew(c)
-    return H_bmw - skew(c) @ H_bmv, H_bmv / mass, W, inertia_about_base + mass * (W @ W)
+    W = -skew(first_moment / mass)
+    return H_bmw + W @ H_bmv, H_bmv / mass, W, inertia_about_base + mass * (W @ W)
 
 
 def body_jacobians(body: Body, q: ca.SX) -> tuple[ca.SX, ca.SX]:
