@@ -986,7 +986,7 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
 def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
     """Section 4: the optimal planner on the III-C case, cold (``optimal.cold_start``) and warm
     (from strategy C), against the number of collocation intervals, and at 12 intervals also
-    with ``mu_init`` 0.01 (full run only). Every run is reported
+    from C with ``mu_init`` 1e-4 (full run only). Every run is reported
     with its IPOPT status, iterations and times, converged or not."""
     from rlplan import optimal
 
@@ -997,8 +997,8 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
     rows = []
     for intervals in grid:
         starts = [("cold", None, 0.1), ("warm C", warm, 0.1)]
-        if not cfg.quick and intervals == 12:  # the smaller first barrier of OptimalOptions.mu_init
-            starts += [("cold, mu_init 0.01", None, 0.01), ("warm C, mu_init 0.01", warm, 0.01)]
+        if not cfg.quick and intervals == 12:  # a smaller first barrier (OptimalOptions.mu_init)
+            starts += [("warm C, mu_init 1e-4", warm, 1e-4)]
         for label, start, mu_init in starts:
             log(f"optimal planner on {scenario_name}, {intervals} intervals, {label} ...")
             options = optimal.OptimalOptions(intervals=intervals, max_time=limit, mu_init=mu_init)

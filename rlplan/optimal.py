@@ -96,7 +96,7 @@ from .planner import SegmentSpec, plan_segments
 from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
 from .scenario import Scenario
-from .solver import ipopt
+from .solver import derivative_threads, ipopt
 
 log = logging.getLogger("rlplan")
 
@@ -165,7 +165,8 @@ class OptimalOptions:
     strategy's plan or from cold (a solve from a neighbour's optimum, and every re-solve, starts
     at 1e-6; measured 2026-12-16, before FIRST_SOLVE: 0.01 took about half the iterations to the
     same optimum on III-C from C and cold, but from C at 0.035 rad/s 421 against 154 to a worse
-    one, so 0.1 stays); max_time : per solve, IPOPT's
+    one; on 2026-12-17, with it, 1e-4 took 55 iterations on III-C from C against 112, but 524
+    against 141 at 0.035 rad/s and 1,342 cold at 0.01 rad/s: so 0.1 stays); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -562,6 +563,11 @@ class _NLP:
     window_points: tuple[float, ...]
     dense: bool
     node_names: tuple[str, ...]
+    #: the objective's terms (1, N + 1): each interval's cost, then the orientation at capture
+    terms: ca.MX
+    #: the interval each row of g belongs to (the final one for the window and capture): the
+    #: derivatives are split by it (``_derivatives``)
+    row_intervals: np.ndarray
 
 
 def _points(Y, checks, n: int, intervals: range, fractions: tuple[float, ...]) -> tuple[list, list[float]]:
@@ -621,13 +627,22 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
         parts["pd_rate"] = ca.vec(pd_rate)
     if limits:
         parts["limits"] = ca.vec(limit_rows)
+    per_point = margins.shape[0]
+    owners = {"continuity": np.repeat(np.arange(N), 2 * n),
+              "margins": np.repeat([math.ceil(w) - 1 for w in margin_points], per_point),
+              "window": np.full(window.numel(), N - 1), "capture": np.full(capture.numel(), N - 1),
+              "pd_rate": np.repeat(np.arange(N), 2),
+              "limits": np.concatenate([np.repeat(np.arange(first), len(t.interval_limits)),
+                                        np.repeat(np.arange(first, N), len(t.final_limits))])}
     rows, start = {}, 0
     for name, part in parts.items():
         rows[name] = (start, start + part.numel())
         start += part.numel()
-    problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(cost) + orientation, "g": ca.vertcat(*parts.values())}
+    terms = ca.horzcat(cost, orientation)
+    problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(terms), "g": ca.vertcat(*parts.values())}
     names = t.node_names if path_J else t.node_names[: -len(structure)]
-    return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names)
+    return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names,
+                terms, np.concatenate([owners[name] for name in parts]))
 
 
 #: MUMPS without its own row and column scaling (IPOPT scales the problem): on III-C from C at
@@ -645,23 +660,104 @@ MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
 #: 1 (+4 %); III-C itself cold in 117 iterations against 170 and from C in 112 against 181, to
 #: the same optima. Not uniform: cold at 0.01 rad/s took 831 iterations against 172.
 FIRST_SOLVE = {"barrier_tol_factor": 100.0, "bound_push": 1e-4, "bound_frac": 1e-4}
-#: the derivative functions CasADi generates when it makes a solver, and the options that hand them to another
-DERIVATIVES = {"nlp_grad_f": "grad_f", "nlp_jac_g": "jac_g", "nlp_hess_l": "hess_lag"}
+
+
+def _shares(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> np.ndarray:
+    """Each interval's part: contiguous runs of intervals of about equal work, an interval
+    counting its RK4 steps times the share of its variables (its start's state and both
+    accelerations) that are free. On III-C the Hessian's parts are then 3.5 and 3.4 million
+    instructions, and counting steps alone 3.0 and 3.9 million (the first interval, its start
+    fixed, costs little)."""
+    n = sum(nlp.structure)
+    is_free = np.ones(nlp.problem["x"].numel(), dtype=bool)
+    is_free[list(fixed)] = False
+    Y_free = is_free[: 2 * n * (nlp.N + 1)].reshape(nlp.N + 1, 2 * n)  # vec(Y): node after node
+    A_free = is_free[2 * n * (nlp.N + 1) :].reshape(nlp.N + 1, n)
+    first = nlp.N - nlp.final_intervals
+    free = np.array([Y_free[k].sum() + A_free[k].sum() + A_free[k + 1].sum() for k in range(nlp.N)]) / (4 * n)
+    work = free * np.array([FINAL_STEPS if k >= first else 1 for k in range(nlp.N)])
+    done = np.cumsum(work) - work / 2
+    return np.minimum((done / work.sum() * parts).astype(int), parts - 1)
+
+
+def _summed(name: str, pieces: list[ca.Function], inputs: list[ca.MX], names_in, names_out) -> ca.Function:
+    """A function that evaluates ``pieces`` (same inputs, outputs of one sparsity each) side by
+    side on their own threads and returns the sums of their outputs."""
+    if len(pieces) == 1:
+        outputs = pieces[0].call(inputs)
+    else:
+        together = ca.Function.conditional(f"{name}_pieces", pieces, pieces[0]).map(len(pieces), "thread", len(pieces))
+        stacked = together.call([ca.DM(np.arange(len(pieces))).T, *[ca.repmat(v, 1, len(pieces)) for v in inputs]])
+        outputs = []
+        for i, out in enumerate(stacked):
+            width = pieces[0].size2_out(i)
+            outputs.append(sum(out[:, j * width : (j + 1) * width] for j in range(len(pieces))))
+    return ca.Function(name, inputs, outputs, names_in, names_out)
+
+
+def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tuple[ca.Function, ca.Function]:
+    """The constraint Jacobian (with g) and the upper triangle of the Lagrangian Hessian of the
+    NLP expanded to SX, each the sum of ``parts`` pieces evaluated side by side on their own
+    threads. A piece is the exact derivative of the rows and objective terms of a run of
+    intervals (``_shares``), so the sum is the whole NLP's, to rounding. The columns (and
+    Hessian rows) of the variables ``fixed`` (by equal bounds, which IPOPT takes out of its
+    systems) are left out: the start's state and every node's dependent-joint rate and
+    acceleration, 42 of III-C's 234 variables."""
+    x, p = nlp.problem["x"], nlp.problem["p"]
+    expanded = ca.Function("rlplan_terms", [x, p], [nlp.terms, nlp.problem["g"]]).expand()
+    X, Pa = ca.SX.sym("x", x.sparsity()), ca.SX.sym("p", p.sparsity())
+    held = set(fixed)
+    free = [i for i in range(X.numel()) if i not in held]
+    X_free = X[free]
+    # the free variables in their places among all of x
+    spread = ca.DM(ca.Sparsity.triplet(X.numel(), len(free), free, list(range(len(free)))), 1.0)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp.problem["g"].sparsity())
+    terms, g = expanded(X, Pa)
+    owner = _shares(nlp, parts, fixed)
+    term_owner = np.append(owner, owner[-1])  # the orientation term goes with the last interval
+    row_owner = owner[nlp.row_intervals]
+    jacobians, hessians = [], []
+    for part in range(parts):
+        rows = np.flatnonzero(row_owner == part).tolist()
+        # the piece's rows in their places among all of g's
+        place = ca.DM(ca.Sparsity.triplet(g.numel(), len(rows), rows, list(range(len(rows)))), 1.0)
+        jacobians.append((place @ g[rows], place @ ca.jacobian(g[rows], X_free) @ spread.T))
+        cost = ca.sum2(terms[:, np.flatnonzero(term_owner == part).tolist()])
+        hessian = ca.hessian(lam_f * cost + ca.dot(lam_g[rows], g[rows]), X_free)[0]
+        hessians.append(ca.triu(spread @ hessian @ spread.T))
+    # every piece on the union of their sparsities, so that the sum is one addition of nonzeros
+    union_J, union_H = jacobians[0][1].sparsity(), hessians[0].sparsity()
+    for (_, J), H in zip(jacobians[1:], hessians[1:]):
+        union_J, union_H = union_J.unite(J.sparsity()), union_H.unite(H.sparsity())
+    jac_pieces = [ca.Function(f"jac_g_{i}", [X, Pa], [ca.densify(g_part), ca.project(J, union_J)])
+                  for i, (g_part, J) in enumerate(jacobians)]
+    hess_pieces = [ca.Function(f"hess_lag_{i}", [X, Pa, lam_f, lam_g], [ca.project(H, union_H)]) for i, H in enumerate(hessians)]
+    mx = [ca.MX.sym(name, v.sparsity()) for name, v in zip(("x", "p", "lam_f", "lam_g"), (X, Pa, lam_f, lam_g))]
+    return (_summed("nlp_jac_g", jac_pieces, mx[:2], ["x", "p"], ["g", "jac_g_x"]),
+            _summed("nlp_hess_l", hess_pieces, mx, ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]))
 
 
 @lru_cache(maxsize=16)
-def _derivatives(nlp: _NLP) -> dict[str, ca.Function]:
-    """The gradient, constraint Jacobian and Lagrangian Hessian of the NLP expanded to SX, made
-    once per NLP: generating them is what takes the 9-14 s of making a solver on III-C; a
-    solver given them is made in 0.8 s. So the solvers of one NLP with different options (the
-    first solve, its refinements, a start from a neighbour's optimum) share them."""
-    solver = ipopt("rlplan_derivatives", nlp.problem, {"print_time": False, "expand": True})
-    return {option: solver.get_function(name) for name, option in DERIVATIVES.items()}
+def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Function]:
+    """The derivative functions IPOPT calls, made once per NLP: the constraint Jacobian and the
+    Lagrangian Hessian split over ``derivative_threads()`` (``_split_derivatives``), and CasADi's
+    own objective gradient. Generating them is what takes most of the time of making a solver
+    (5-7 s on III-C; CasADi's own took 9-14 s); a solver given them is made in under a second,
+    so the solvers of one NLP with different options (the first solve, its refinements, a start
+    from a neighbour's optimum) share them. Measured 2026-12-17 on III-C (12 intervals), each function called alone: the
+    Hessian takes 19.4 ms instead of CasADi's own 39.6 ms (6.9 million instructions in two
+    parts of CasADi's virtual machine, against 8.15 million in one), the Jacobian 5.3 ms
+    instead of 10.1 ms. In a solve the Hessian takes 20-23 ms an iteration, against 45 ms.
+    The values are the same to rounding, which moves IPOPT's path a little: III-C from C takes
+    112 iterations as before, and cold 110 instead of 117, to the same optima."""
+    jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed)
+    solver = ipopt("rlplan_derivatives", nlp.problem, {"print_time": False, "expand": True, "jac_g": jac_g, "hess_lag": hess_lag})
+    return {"grad_f": solver.get_function("nlp_grad_f"), "jac_g": jac_g, "hess_lag": hess_lag}
 
 
 @lru_cache(maxsize=16)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
-            mu_strategy: str = "monotone", mu_init: float = 0.1) -> ca.Function:
+            mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = ()) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     making it, and given ``_derivatives`` so that a solver of the same NLP with other options
@@ -671,7 +767,7 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     the optimum it is to correct."""
     adaptive = {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {}
     barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive, **FIRST_SOLVE}
-    return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp), "ipopt": {
+    return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp, fixed), "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
         "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier}})
 
@@ -1013,7 +1109,7 @@ class _Round:
 
 def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool) -> _Round:
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
-                     float(options.mu_init))
+                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)))
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:

@@ -45,6 +45,22 @@ def solver_threads() -> int:
     return threads
 
 
+#: the environment variable of the optimal planner's derivative threads (``derivative_threads``)
+DERIVATIVE_THREADS = "RLPLAN_DERIVATIVE_THREADS"
+
+
+def derivative_threads(processes: int = 1) -> int:
+    """RLPLAN_DERIVATIVE_THREADS as a positive integer: the threads on which the optimal
+    planner evaluates its NLP's Jacobian and Hessian (``optimal._split_derivatives``). By
+    default each of ``processes`` sharing the machine (a sweep's workers) gets its share of the
+    cores, at most 2 (measured on 2)."""
+    value = os.environ.get(DERIVATIVE_THREADS, str(max(1, min(2, (os.cpu_count() or 1) // processes))))
+    threads = int(value) if value.strip().isdigit() else 0
+    if threads < 1:
+        raise ScenarioError(DERIVATIVE_THREADS, f"must be a positive integer, got {value!r}")
+    return threads
+
+
 def _folder() -> Path:
     return Path(ca.__file__).resolve().parent
 

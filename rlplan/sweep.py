@@ -75,6 +75,7 @@ from .plan import Plan
 from .results import _interrupts_deferred, atomic_write_bytes
 from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_scenario, read_document,
                        resolve_document, split_reference)
+from .solver import DERIVATIVE_THREADS, derivative_threads
 
 #: part of every case key: a change in what a case computes must change this, so that old
 #: results.csv rows are not taken for new ones
@@ -591,10 +592,11 @@ class SweepRun:
     reused: int
 
 
-def _ignore_interrupts() -> None:
+def _start_worker(threads: str) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the sweep and ends the workers,
     # which would otherwise each print a traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ[DERIVATIVE_THREADS] = threads  # the workers share the cores (``derivative_threads``)
 
 
 def _stop_workers(executor: Executor) -> None:
@@ -627,7 +629,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     reused = len(cases) - len(pending)
     own = executor is None and bool(pending)
     if own:
-        executor = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts)
+        executor = ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(str(derivative_threads(workers)),))
     from tqdm import tqdm
 
     futures: dict[Future, Case] = {}
@@ -775,7 +777,7 @@ def dask_executor(address: str, workers: int = 2) -> DaskExecutor:
     # processes, not threads: each worker keeps its own compiled model, and the planners hold the GIL
     with _interrupts_ignored():
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                           silence_logs=logging.ERROR)
+                                           silence_logs=logging.ERROR, env={DERIVATIVE_THREADS: str(derivative_threads(workers))})
     try:
         return DaskExecutor(distributed.Client(cluster), cluster)
     except BaseException:

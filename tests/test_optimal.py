@@ -320,3 +320,48 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
     assert result.plan is seen[1] and "1 refinements" in result.describe()
     assert np.max(result.plan.residual) < 1e-10 and clearances(result.plan, scenario, paper_backend).collision_free
     assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them
+
+
+@pytest.mark.parametrize("parts", [1, 2, 3])
+def test_the_split_derivatives_are_the_nlps_own(parts):
+    """The constraint Jacobian and the Lagrangian Hessian summed from parts evaluated on their
+    own threads equal CasADi's derivatives of the whole NLP, at random points and multipliers,
+    in every column but those of the fixed variables, which are left out."""
+    from rlplan.optimal import _nlp, _split_derivatives
+    from rlplan.solver import ipopt
+
+    nlp = _nlp((3, 3), 4, 1)
+    nx = nlp.problem["x"].numel()
+    fixed = tuple(range(12)) + tuple(range(20, nx, 7))  # the start's state, and others
+    free = np.setdiff1d(np.arange(nx), fixed)
+    jac_g, hess_lag = _split_derivatives(nlp, parts, fixed)
+    whole = ipopt("whole", nlp.problem, {"print_time": False, "expand": True})
+    rng = np.random.default_rng(parts)
+    x = 0.3 * rng.normal(size=nx)
+    p = rng.uniform(0.5, 1.5, nlp.problem["p"].numel())
+    lam_g = rng.normal(size=nlp.problem["g"].numel())
+    g, J = (np.asarray(v) for v in jac_g(x, p))
+    g_ref, J_ref = (np.asarray(v) for v in whole.get_function("nlp_jac_g")(x, p))
+    H, H_ref = np.asarray(hess_lag(x, p, 0.7, lam_g)), np.asarray(whole.get_function("nlp_hess_l")(x, p, 0.7, lam_g))
+    np.testing.assert_allclose(g.ravel(), g_ref.ravel(), rtol=1e-13, atol=1e-12)
+    assert not J[:, fixed].any() and not H[fixed, :].any() and not H[:, fixed].any()
+    for mine, ref in ((J[:, free], J_ref[:, free]), (H[np.ix_(free, free)], H_ref[np.ix_(free, free)])):
+        assert np.count_nonzero(ref) > 0.05 * ref.size
+        np.testing.assert_allclose(mine, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
+    assert np.all(H == np.triu(H))
+
+
+def test_the_derivative_parts_are_contiguous_runs_of_about_equal_work():
+    """An interval's work is its RK4 steps times the share of its variables that are free."""
+    from rlplan.optimal import FINAL_STEPS, _nlp, _shares
+
+    nlp = _nlp((3, 3), 12, 1)
+    start = tuple(range(12)) + tuple(range(2 * 6 * 13, 2 * 6 * 13 + 6))  # the start's state and acceleration
+    for fixed, first in (((), 1.0), (start, 0.25)):
+        work = np.array([first] + [1.0] * 10 + [FINAL_STEPS])
+        for parts in (1, 2, 3):
+            owner = _shares(nlp, parts, fixed)
+            assert owner[0] == 0 and owner[-1] == parts - 1 and np.all(np.diff(owner) >= 0) and np.all(np.diff(owner) <= 1)
+            shares = np.array([work[owner == j].sum() for j in range(parts)])
+            assert shares.max() - shares.min() <= work.max()
+    assert _shares(nlp, 2, start).tolist() == [0] * 8 + [1] * 4 and _shares(nlp, 2).tolist() == [0] * 7 + [1] * 5

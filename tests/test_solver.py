@@ -48,3 +48,23 @@ def test_a_bad_thread_count_is_refused_by_name(monkeypatch, value):
     monkeypatch.setenv("RLPLAN_SOLVER_THREADS", value)
     with pytest.raises(ScenarioError, match="RLPLAN_SOLVER_THREADS: must be a positive integer"):
         solver_threads()
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "two", "1.5"])
+def test_a_bad_derivative_thread_count_is_refused_by_name(monkeypatch, value):
+    from rlplan.solver import derivative_threads
+
+    monkeypatch.setenv("RLPLAN_DERIVATIVE_THREADS", value)
+    with pytest.raises(ScenarioError, match="RLPLAN_DERIVATIVE_THREADS: must be a positive integer"):
+        derivative_threads()
+
+
+def test_the_derivative_threads_default_to_the_cores_and_sweep_workers_share_them(monkeypatch):
+    from rlplan.solver import derivative_threads
+
+    monkeypatch.delenv("RLPLAN_DERIVATIVE_THREADS", raising=False)
+    for cores, alone, each_of_two in ((1, 1, 1), (2, 2, 1), (8, 2, 2)):
+        monkeypatch.setattr("os.cpu_count", lambda: cores)
+        assert derivative_threads() == alone and derivative_threads(2) == each_of_two
+    monkeypatch.setenv("RLPLAN_DERIVATIVE_THREADS", "3")
+    assert derivative_threads() == 3 and derivative_threads(2) == 3
