@@ -166,7 +166,8 @@ class OptimalOptions:
     at 1e-6; measured 2026-12-16, before FIRST_SOLVE: 0.01 took about half the iterations to the
     same optimum on III-C from C and cold, but from C at 0.035 rad/s 421 against 154 to a worse
     one; on 2026-12-17, with it, 1e-4 took 55 iterations on III-C from C against 112, but 524
-    against 141 at 0.035 rad/s and 1,342 cold at 0.01 rad/s: so 0.1 stays); max_time : per solve, IPOPT's
+    against 141 at 0.035 rad/s, and with exact link distances 1,342 cold at 0.01 rad/s: so 0.1
+    stays); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -566,7 +567,7 @@ class _NLP:
     #: the objective's terms (1, N + 1): each interval's cost, then the orientation at capture
     terms: ca.MX
     #: the interval each row of g belongs to (the final one for the window and capture): the
-    #: derivatives are split by it (``_derivatives``)
+    #: derivatives are split by it (``_split_derivatives``)
     row_intervals: np.ndarray
 
 
@@ -641,8 +642,11 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     terms = ca.horzcat(cost, orientation)
     problem = {"x": ca.vertcat(ca.vec(Y), ca.vec(A)), "p": P, "f": ca.sum2(terms), "g": ca.vertcat(*parts.values())}
     names = t.node_names if path_J else t.node_names[: -len(structure)]
+    row_intervals = np.concatenate([owners[name] for name in parts])
+    # a row without its owner would drop out of every part of the derivatives
+    assert len(row_intervals) == start and all(len(owners[name]) == part.numel() for name, part in parts.items())
     return _NLP(problem, rows, structure, N, final_intervals, tuple(margin_points), (float(first), *window_points), dense, names,
-                terms, np.concatenate([owners[name] for name in parts]))
+                terms, row_intervals)
 
 
 #: MUMPS without its own row and column scaling (IPOPT scales the problem): on III-C from C at
@@ -676,6 +680,8 @@ def _shares(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> np.ndarray:
     first = nlp.N - nlp.final_intervals
     free = np.array([Y_free[k].sum() + A_free[k].sum() + A_free[k + 1].sum() for k in range(nlp.N)]) / (4 * n)
     work = free * np.array([FINAL_STEPS if k >= first else 1 for k in range(nlp.N)])
+    if work.sum() == 0:  # nothing free: one part does it all
+        return np.zeros(nlp.N, dtype=int)
     done = np.cumsum(work) - work / 2
     return np.minimum((done / work.sum() * parts).astype(int), parts - 1)
 
@@ -695,14 +701,15 @@ def _summed(name: str, pieces: list[ca.Function], inputs: list[ca.MX], names_in,
     return ca.Function(name, inputs, outputs, names_in, names_out)
 
 
-def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tuple[ca.Function, ca.Function]:
+def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tuple[ca.Function, ca.Function, ca.Function]:
     """The constraint Jacobian (with g) and the upper triangle of the Lagrangian Hessian of the
     NLP expanded to SX, each the sum of ``parts`` pieces evaluated side by side on their own
     threads. A piece is the exact derivative of the rows and objective terms of a run of
     intervals (``_shares``), so the sum is the whole NLP's, to rounding. The columns (and
     Hessian rows) of the variables ``fixed`` (by equal bounds, which IPOPT takes out of its
-    systems) are left out: the start's state and every node's dependent-joint rate and
-    acceleration, 42 of III-C's 234 variables."""
+    systems) are left out: the start's state and acceleration, and every node's dependent-joint
+    rate and acceleration, 42 of III-C's 234 variables. Also the objective's gradient, from the
+    same expansion."""
     x, p = nlp.problem["x"], nlp.problem["p"]
     expanded = ca.Function("rlplan_terms", [x, p], [nlp.terms, nlp.problem["g"]]).expand()
     X, Pa = ca.SX.sym("x", x.sparsity()), ca.SX.sym("p", p.sparsity())
@@ -717,7 +724,7 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
     term_owner = np.append(owner, owner[-1])  # the orientation term goes with the last interval
     row_owner = owner[nlp.row_intervals]
     jacobians, hessians = [], []
-    for part in range(parts):
+    for part in sorted(set(owner.tolist())):  # a part without an interval would only cost a thread
         rows = np.flatnonzero(row_owner == part).tolist()
         # the piece's rows in their places among all of g's
         place = ca.DM(ca.Sparsity.triplet(g.numel(), len(rows), rows, list(range(len(rows)))), 1.0)
@@ -733,15 +740,17 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
                   for i, (g_part, J) in enumerate(jacobians)]
     hess_pieces = [ca.Function(f"hess_lag_{i}", [X, Pa, lam_f, lam_g], [ca.project(H, union_H)]) for i, H in enumerate(hessians)]
     mx = [ca.MX.sym(name, v.sparsity()) for name, v in zip(("x", "p", "lam_f", "lam_g"), (X, Pa, lam_f, lam_g))]
-    return (_summed("nlp_jac_g", jac_pieces, mx[:2], ["x", "p"], ["g", "jac_g_x"]),
+    f = ca.sum2(terms)
+    grad_f = ca.Function("nlp_grad_f", [X, Pa], [f, ca.gradient(f, X)], ["x", "p"], ["f", "grad_f_x"])
+    return (grad_f, _summed("nlp_jac_g", jac_pieces, mx[:2], ["x", "p"], ["g", "jac_g_x"]),
             _summed("nlp_hess_l", hess_pieces, mx, ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]))
 
 
 @lru_cache(maxsize=16)
 def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Function]:
-    """The derivative functions IPOPT calls, made once per NLP: the constraint Jacobian and the
-    Lagrangian Hessian split over ``derivative_threads()`` (``_split_derivatives``), and CasADi's
-    own objective gradient. Generating them is what takes most of the time of making a solver
+    """The derivative functions IPOPT calls, made once per NLP and set of fixed variables: the
+    objective's gradient, and the constraint Jacobian and the Lagrangian Hessian split over
+    ``derivative_threads()`` (``_split_derivatives``). Generating them is what takes most of the time of making a solver
     (5-7 s on III-C; CasADi's own took 9-14 s); a solver given them is made in under a second,
     so the solvers of one NLP with different options (the first solve, its refinements, a start
     from a neighbour's optimum) share them. Measured 2026-12-17 on III-C (12 intervals), each function called alone: the
@@ -750,9 +759,8 @@ def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Functio
     instead of 10.1 ms. In a solve the Hessian takes 20-23 ms an iteration, against 45 ms.
     The values are the same to rounding, which moves IPOPT's path a little: III-C from C takes
     112 iterations as before, and cold 110 instead of 117, to the same optima."""
-    jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed)
-    solver = ipopt("rlplan_derivatives", nlp.problem, {"print_time": False, "expand": True, "jac_g": jac_g, "hess_lag": hess_lag})
-    return {"grad_f": solver.get_function("nlp_grad_f"), "jac_g": jac_g, "hess_lag": hess_lag}
+    grad_f, jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed)
+    return {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
 
 
 @lru_cache(maxsize=16)
@@ -769,7 +777,10 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive, **FIRST_SOLVE}
     return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp, fixed), "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
-        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier}})
+        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier,
+        # IPOPT would compute the fixed variables' bound multipliers from the Jacobian's columns,
+        # which ``_derivatives`` leaves out: zero them instead (nothing here reads them)
+        "fixed_variable_treatment": "make_parameter_nodual"}})
 
 
 # ---------------------------------------------------------------------------------------------

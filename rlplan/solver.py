@@ -33,16 +33,21 @@ log = logging.getLogger("rlplan")
 OPENBLAS, SETTER, SONAME = "libcasadi-tp-openblas.so*", "openblas_set_num_threads", re.compile(r"\.so\.\d+$")
 
 
+def _positive_count(name: str, default: int) -> int:
+    """The environment variable ``name`` as a positive integer (``default`` when unset)."""
+    value = os.environ.get(name, str(default))
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ScenarioError(name, f"must be a positive integer, got {value!r}")
+    return count
+
+
 def solver_threads() -> int:
     """RLPLAN_SOLVER_THREADS as a positive integer (default 1)."""
-    value = os.environ.get("RLPLAN_SOLVER_THREADS", "1")
-    try:
-        threads = int(value)
-    except ValueError:
-        threads = 0
-    if threads < 1:
-        raise ScenarioError("RLPLAN_SOLVER_THREADS", f"must be a positive integer, got {value!r}")
-    return threads
+    return _positive_count("RLPLAN_SOLVER_THREADS", 1)
 
 
 #: the environment variable of the optimal planner's derivative threads (``derivative_threads``)
@@ -54,11 +59,7 @@ def derivative_threads(processes: int = 1) -> int:
     planner evaluates its NLP's Jacobian and Hessian (``optimal._split_derivatives``). By
     default each of ``processes`` sharing the machine (a sweep's workers) gets its share of the
     cores, at most 2 (measured on 2)."""
-    value = os.environ.get(DERIVATIVE_THREADS, str(max(1, min(2, (os.cpu_count() or 1) // processes))))
-    threads = int(value) if value.strip().isdigit() else 0
-    if threads < 1:
-        raise ScenarioError(DERIVATIVE_THREADS, f"must be a positive integer, got {value!r}")
-    return threads
+    return _positive_count(DERIVATIVE_THREADS, max(1, min(2, (os.cpu_count() or 1) // processes)))
 
 
 def _folder() -> Path:

@@ -615,7 +615,10 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     """Run every case of ``sweep`` not yet in ``out_dir/results.csv`` and write ``out_dir/table.csv``.
 
     ``executor``: any concurrent.futures Executor (e.g. ``dask_executor``), left open for the
-    caller; by default a process pool of ``workers`` processes, shut down at the end. Each row
+    caller; by default a process pool of ``workers`` processes, shut down at the end, each
+    process given its share of the cores for the optimal planner's derivatives
+    (``solver.derivative_threads``; a caller's executor's workers read RLPLAN_DERIVATIVE_THREADS
+    from their own environment, default 2 threads each on this machine). Each row
     is appended and fsync'd as its case finishes, so an interrupted sweep loses only its
     running cases: run it again to finish. A worker that dies (not a failing case: those are
     rows) raises RlplanError after the finished rows are written.

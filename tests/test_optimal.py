@@ -322,27 +322,32 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
     assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them
 
 
-@pytest.mark.parametrize("parts", [1, 2, 3])
-def test_the_split_derivatives_are_the_nlps_own(parts):
-    """The constraint Jacobian and the Lagrangian Hessian summed from parts evaluated on their
-    own threads equal CasADi's derivatives of the whole NLP, at random points and multipliers,
-    in every column but those of the fixed variables, which are left out."""
+@pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}), (2, {"dense": True, "path_J": True, "limits": True}),
+                                           (2, {"pd": False})])
+def test_the_split_derivatives_are_the_nlps_own(parts, layout):
+    """The objective gradient, the constraint Jacobian and the Lagrangian Hessian summed from
+    parts evaluated on their own threads equal CasADi's derivatives of the whole NLP, at random
+    points and multipliers, for every row layout, in every column but those of the fixed
+    variables, which are left out."""
     from rlplan.optimal import _nlp, _split_derivatives
     from rlplan.solver import ipopt
 
-    nlp = _nlp((3, 3), 4, 1)
+    nlp = _nlp((3, 3), 4, 1, **layout)
     nx = nlp.problem["x"].numel()
     fixed = tuple(range(12)) + tuple(range(20, nx, 7))  # the start's state, and others
     free = np.setdiff1d(np.arange(nx), fixed)
-    jac_g, hess_lag = _split_derivatives(nlp, parts, fixed)
+    grad_f, jac_g, hess_lag = _split_derivatives(nlp, parts, fixed)
     whole = ipopt("whole", nlp.problem, {"print_time": False, "expand": True})
     rng = np.random.default_rng(parts)
     x = 0.3 * rng.normal(size=nx)
     p = rng.uniform(0.5, 1.5, nlp.problem["p"].numel())
     lam_g = rng.normal(size=nlp.problem["g"].numel())
+    (f, gradient), (f_ref, gradient_ref) = grad_f(x, p), whole.get_function("nlp_grad_f")(x, p)
     g, J = (np.asarray(v) for v in jac_g(x, p))
     g_ref, J_ref = (np.asarray(v) for v in whole.get_function("nlp_jac_g")(x, p))
     H, H_ref = np.asarray(hess_lag(x, p, 0.7, lam_g)), np.asarray(whole.get_function("nlp_hess_l")(x, p, 0.7, lam_g))
+    np.testing.assert_allclose(float(f), float(f_ref), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(gradient).ravel(), np.asarray(gradient_ref).ravel(), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g.ravel(), g_ref.ravel(), rtol=1e-13, atol=1e-12)
     assert not J[:, fixed].any() and not H[fixed, :].any() and not H[:, fixed].any()
     for mine, ref in ((J[:, free], J_ref[:, free]), (H[np.ix_(free, free)], H_ref[np.ix_(free, free)])):
