@@ -675,8 +675,7 @@ def _shares(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> np.ndarray:
     n = sum(nlp.structure)
     is_free = np.ones(nlp.problem["x"].numel(), dtype=bool)
     is_free[list(fixed)] = False
-    Y_free = is_free[: 2 * n * (nlp.N + 1)].reshape(nlp.N + 1, 2 * n)  # vec(Y): node after node
-    A_free = is_free[2 * n * (nlp.N + 1) :].reshape(nlp.N + 1, n)
+    Y_free, A_free = _split(is_free, n, nlp.N)
     first = nlp.N - nlp.final_intervals
     free = np.array([Y_free[k].sum() + A_free[k].sum() + A_free[k + 1].sum() for k in range(nlp.N)]) / (4 * n)
     work = free * np.array([FINAL_STEPS if k >= first else 1 for k in range(nlp.N)])
@@ -702,14 +701,14 @@ def _summed(name: str, pieces: list[ca.Function], inputs: list[ca.MX], names_in,
 
 
 def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """The constraint Jacobian (with g) and the upper triangle of the Lagrangian Hessian of the
-    NLP expanded to SX, each the sum of ``parts`` pieces evaluated side by side on their own
-    threads. A piece is the exact derivative of the rows and objective terms of a run of
-    intervals (``_shares``), so the sum is the whole NLP's, to rounding. The columns (and
+    """The objective's gradient (with f), the constraint Jacobian (with g) and the upper triangle
+    of the Lagrangian Hessian of the NLP expanded to SX, the last two each the sum of ``parts``
+    pieces evaluated side by side on their own threads. A piece is the exact derivative of the
+    rows and objective terms of a run of intervals (``_shares``), so the sum is the whole NLP's,
+    to rounding. The columns (and
     Hessian rows) of the variables ``fixed`` (by equal bounds, which IPOPT takes out of its
     systems) are left out: the start's state and acceleration, and every node's dependent-joint
-    rate and acceleration, 42 of III-C's 234 variables. Also the objective's gradient, from the
-    same expansion."""
+    rate and acceleration, 42 of III-C's 234 variables."""
     x, p = nlp.problem["x"], nlp.problem["p"]
     expanded = ca.Function("rlplan_terms", [x, p], [nlp.terms, nlp.problem["g"]]).expand()
     X, Pa = ca.SX.sym("x", x.sparsity()), ca.SX.sym("p", p.sparsity())
@@ -750,13 +749,14 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
 def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Function]:
     """The derivative functions IPOPT calls, made once per NLP and set of fixed variables: the
     objective's gradient, and the constraint Jacobian and the Lagrangian Hessian split over
-    ``derivative_threads()`` (``_split_derivatives``). Generating them is what takes most of the time of making a solver
-    (5-7 s on III-C; CasADi's own took 9-14 s); a solver given them is made in under a second,
-    so the solvers of one NLP with different options (the first solve, its refinements, a start
-    from a neighbour's optimum) share them. Measured 2026-12-17 on III-C (12 intervals), each function called alone: the
-    Hessian takes 19.4 ms instead of CasADi's own 39.6 ms (6.9 million instructions in two
-    parts of CasADi's virtual machine, against 8.15 million in one), the Jacobian 5.3 ms
-    instead of 10.1 ms. In a solve the Hessian takes 20-23 ms an iteration, against 45 ms.
+    ``derivative_threads()`` (``_split_derivatives``). Generating them is most of the time of
+    making a solver (5-7 s on III-C; CasADi's own took 9-14 s); a solver given them is made in
+    under a second, so the solvers of one NLP with different options (the first solve, its
+    refinements, a start from a neighbour's optimum) share them. Measured 2026-12-17 on III-C
+    (12 intervals), each function called alone: the Hessian takes 19.4 ms instead of CasADi's
+    own 39.6 ms (6.9 million instructions in two parts of CasADi's virtual machine, against
+    8.15 million in one), the Jacobian 5.3 ms instead of 10.1 ms. In a solve the Hessian takes
+    20-23 ms an iteration, against 45 ms.
     The values are the same to rounding, which moves IPOPT's path a little: III-C from C takes
     112 iterations as before, and cold 110 instead of 117, to the same optima."""
     grad_f, jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed)
