@@ -19,7 +19,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from rlplan.backend import load_backend  # noqa: E402
 from rlplan.collision import clearances  # noqa: E402
@@ -59,7 +58,7 @@ def main(argv=None) -> int:
     if result.plan is not None:
         rows.append(row(f"optimal ({args.intervals} intervals, warm {args.warm_start})", result.plan, scenario, backend,
                         f"{result.iterations} iterations, solve {result.solve_seconds:.1f} s, setup {result.setup_seconds:.1f} s"))
-    print(f"| plan | energy ∫τᵀτ dt (N² m² s) | min S(H̃ᵈ) | min S(J_gk) | min clearance to object (m) | collision-free | peak torque (N m) | max \\|ω_b\\| PD (rad/s) |")
+    print("| plan | energy ∫τᵀτ dt (N² m² s) | min S(H̃ᵈ) | min S(J_gk) | min clearance to object (m) | collision-free | peak torque (N m) | max \\|ω_b\\| PD (rad/s) |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['plan']} | {r['energy']:.4f} | {r['min_S']:.3g} | {r['min_S_J_g_arms']:.2g} | {r['min_clearance_object']:.3f} | "

@@ -30,6 +30,13 @@ history, which is why the accelerations are continuous and ∫ |φ⃛|² is in t
 piecewise-constant accelerations the spline through the nodes bows in every interval, and on
 III-C the simulated base rate was 2.5e-5 rad/s with the estimate swinging at the node rate.
 
+The estimate is the loop's steady lag. At a node the jerk jumps (the accelerations are linear
+in between), so τ̇ jumps by H̄ Δφ⃛ (H̄ the free-floating joint-space inertia), and the loop
+rings: its heavy modes are lightly damped (on the paper's robot at III-C's start, ζ = k_d /
+(2 √(k_p M)) is 0.21 to 0.39 for the four largest eigenvalues M of H̄, periods 3 to 5 s). A
+plan whose simulated base turns faster than the target is therefore solved again with the
+estimate's jump at each interval's start node bounded too (``PD_JUMP``).
+
 **Constraints.** At every node and at every interval's middle (the cubic Hermite midpoint):
 - S(H̃_bm^d) above a margin;
 - every link clear of the object and of the base (9 samples per link); the hand's last
@@ -129,6 +136,11 @@ FINAL_STEPS = 4
 ESTIMATE_SHARE = 0.5
 #: the factor beyond target / simulated by which a re-solve lowers the PD estimate's bound
 TIGHTEN = 0.8
+#: the row name of the PD estimate's jump at a node (``_binding``), bounded in a re-solve after a
+#: plan that turns the base too fast under PD. Measured 2026-12-17 in the trade study
+#: (benchmarks/optimal_continuation.py): 13 of its 16 cases meet the target, against 10
+#: without; the first solve is unchanged
+PD_JUMP = "PD base-rate jump at a node"
 #: where in an interval (fractions of it) the independent joints' rates are held within their limits
 RATE_FRACTIONS = tuple(j / 8 for j in range(1, 9))
 #: the PD base-rate estimate's row name (``_binding``)
@@ -155,7 +167,8 @@ class OptimalOptions:
     smooth; pd_base_rate : rad/s, the largest |ω_b| wanted when the plan is simulated under the
     scenario's PD law (eq 13): the NLP bounds its estimate of it (|H̃_bm τ̇| / (Ĩ_b k_p), see
     the module's docstring) at ESTIMATE_SHARE of this, the verified plan is simulated, and a
-    plan over it is solved again with the bound lowered; None: not imposed (nor under computed
+    plan over it is solved again with the bound lowered and the estimate's jumps at the nodes
+    bounded too (``PD_JUMP``); None: not imposed (nor under computed
     torque, which does not lag); orientation : {arm index: angle (rad)} wanted at capture,
     weighted by ``orientation_weight``; mu_strategy : IPOPT's barrier rule, "monotone" or
     "adaptive" (with the probing oracle; measured 2026-12-16, before FIRST_SOLVE: on III-C from
@@ -478,6 +491,7 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     # an interval: RK4 steps of (phi, u) with the independent accelerations linear from a0 to
     # a1 (exact for them), the cost integrated by the same steps
     y, a0, a1, h = ca.SX.sym("y", 2 * n), ca.SX.sym("a0", n), ca.SX.sym("a1", n), P["h"]
+    a_before = ca.SX.sym("a_before", n)  # the previous node's accelerations: the jerk before this interval
 
     def f(state, s):
         accel = (1 - s) * a0 + s * a1
@@ -503,9 +517,14 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
         cost = energy + P["scale"] * P["w_jerk"] * h * ca.sumsqr((a1 - a0) / h)
         # the PD base-rate estimate on each half of the interval, τ̇ by the difference of the
         # torques RK4 evaluates anyway (start, middle, end), over its bound
-        (tau_start, _, _), (tau_middle, reaction, _), (tau_end, _, _) = torques[0.0], torques[0.5], torques[1.0]
+        (tau_start, reaction_start, _), (tau_middle, reaction, _), (tau_end, _, _) = torques[0.0], torques[0.5], torques[1.0]
         scale = 2 / (h * P["kp"] * P["pd_bound"])
         lags = scale * ca.vertcat(ca.dot(reaction, tau_middle - tau_start), ca.dot(reaction, tau_end - tau_middle))
+        # the estimate's jump at the start node, over the same bound: only the jerk jumps there,
+        # and τ is affine in the accelerations, so τ(a0 + Δφ⃛ · 1 s) - τ(a0) is τ̇'s jump exactly
+        jerk_jump = ((a1 - a0) - (a0 - a_before)) / h
+        tau_jumped = rate(y[:n], y[n:], a0 + jerk_jump, P_sym)[3]
+        jump = ca.dot(reaction_start, tau_jumped - tau_start) / (P["kp"] * P["pd_bound"])
         # the joint path inside the interval, a cubic Hermite of both ends' angles and rates
         # (fourth order): the margins are imposed at CHECK_FRACTIONS of it, so a link cannot
         # sweep through the base or the object between nodes unseen
@@ -526,8 +545,9 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
                 tau_, _, phi_dot_ = torques[s]
                 rows += [ca.dot(1 - mask, P["rate_scale"] * phi_dot_), P["torque_scale"] * tau_]
                 kinds += [("rate", -1, s)] + [("torque", i, s) for i in range(n)]
-        function = ca.Function(name, [y, a0, a1, P_sym], [state, cost, checks, lags, energy, ca.vertcat(*rows)], ["y", "a0", "a1", "P"],
-                               ["y_next", "cost", "phi_checks", "pd_rate", "energy", "limits"], {"cse": True})
+        function = ca.Function(name, [y, a0, a1, P_sym, a_before], [state, cost, checks, lags, energy, ca.vertcat(*rows), jump],
+                               ["y", "a0", "a1", "P", "a_before"],
+                               ["y_next", "cost", "phi_checks", "pd_rate", "energy", "limits", "pd_jump"], {"cse": True})
         return function, tuple(kinds)
 
     # capture: translations and their velocities at T; the orientation wanted as a cost
@@ -587,22 +607,25 @@ def _points(Y, checks, n: int, intervals: range, fractions: tuple[float, ...]) -
 
 def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
     """The interval function's outputs over all intervals, side by side (columns): ``first``
-    ordinary intervals, then the final window's finer ones. Y (2n, N+1), A (n, N+1), MX or numbers."""
+    ordinary intervals, then the final window's finer ones; the limits' rows as one column.
+    Y (2n, N+1), A (n, N+1), MX or numbers."""
     N = Y.shape[1] - 1
-    ordinary = t.interval.map(first, "serial")(Y[:, :first], A[:, :first], A[:, 1 : first + 1], P)
-    final = t.final_interval.map(N - first, "serial")(Y[:, first:N], A[:, first:N], A[:, first + 1 :], P)
+    before = ca.horzcat(A[:, :1], A[:, : N - 1])  # at rest before the start: no jerk there
+    ordinary = t.interval.map(first, "serial")(Y[:, :first], A[:, :first], A[:, 1 : first + 1], P, before[:, :first])
+    final = t.final_interval.map(N - first, "serial")(Y[:, first:N], A[:, first:N], A[:, first + 1 :], P, before[:, first:])
     # the limits' rows differ in number between the two kinds of interval: one column, interval after interval
-    same = [ca.horzcat(a, b) for a, b in zip(ordinary[:-1], final[:-1])]
-    return [*same, ca.vertcat(ca.vec(ordinary[-1]), ca.vec(final[-1]))]
+    limits = t.interval.index_out("limits")
+    return [ca.vertcat(ca.vec(a), ca.vec(b)) if i == limits else ca.horzcat(a, b) for i, (a, b) in enumerate(zip(ordinary, final))]
 
 
 @lru_cache(maxsize=16)
 def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False,
-         pd: bool = True, limits: bool = False) -> _NLP:
+         pd: bool = True, limits: bool = False, pd_jump: bool = False) -> _NLP:
     """The MX problem: node states and accelerations as variables, the interval map.
     ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle; ``path_J``:
     with the rows of det J_gk along the path (``J_margin_path``); ``pd``: with the PD base-rate
-    estimate's rows; ``limits``: with the joint-rate and torque rows. Rows that are not imposed
+    estimate's rows, and ``pd_jump`` with its jumps at the nodes (a re-solve's, ``PD_JUMP``);
+    ``limits``: with the joint-rate and torque rows. Rows that are not imposed
     are left out, not given infinite bounds: their Hessian would still be paid (26 ms of 85 per
     iteration on III-C for the PD rows)."""
     t = _transcription(structure)
@@ -611,7 +634,7 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     A = ca.MX.sym("A", n, N + 1)
     P = ca.MX.sym("P", t.interval.size1_in(3))
     first = N - final_intervals
-    y_next, cost, checks, pd_rate, _, limit_rows = _intervals(t, Y, A, P, first)
+    y_next, cost, checks, pd_rate, _, limit_rows, pd_jump_rows = _intervals(t, Y, A, P, first)
     columns, margin_points = _points(Y, checks, n, range(N), CHECK_FRACTIONS if dense else (0.5,))
     node = t.node if path_J else t.node_clear
     margins = node.map(len(columns), "serial")(ca.horzcat(*columns), P)
@@ -626,13 +649,15 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
     if pd:
         parts["pd_rate"] = ca.vec(pd_rate)
+    if pd and pd_jump:
+        parts["pd_jump"] = ca.vec(pd_jump_rows)
     if limits:
         parts["limits"] = ca.vec(limit_rows)
     per_point = margins.shape[0]
     owners = {"continuity": np.repeat(np.arange(N), 2 * n),
               "margins": np.repeat([math.ceil(w) - 1 for w in margin_points], per_point),
               "window": np.full(window.numel(), N - 1), "capture": np.full(capture.numel(), N - 1),
-              "pd_rate": np.repeat(np.arange(N), 2),
+              "pd_rate": np.repeat(np.arange(N), 2), "pd_jump": np.arange(N),
               "limits": np.concatenate([np.repeat(np.arange(first), len(t.interval_limits)),
                                         np.repeat(np.arange(first, N), len(t.final_limits))])}
     rows, start = {}, 0
@@ -1003,9 +1028,9 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     target = _pd_bound(scenario, options)
     limited = has_limits(scenario.robot)
     rounds: list[_Round] = []
-    dense = False
+    dense = jumps = False
     for attempt in range(1 + REFINEMENTS):
-        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited)
+        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited, jumps)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
@@ -1030,6 +1055,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             P = _limits_tightened(P, scenario.robot, solved.plan, plan_torques(backend, p, solved.plan))
         elif target is not None and solved.pd_omega > target:
             P = _tightened(P, structure, target / solved.pd_omega)
+            jumps = True  # the loop rings at the nodes: bound the estimate's jumps there too (``PD_JUMP``)
         else:
             break
     iterations = sum(r.iterations for r in rounds)
@@ -1159,7 +1185,7 @@ def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0):
     last[names == HAND_CLEARANCE] = -hand_slack
     a, b = nlp.rows["window"]
     lbg[a:b], ubg[a:b] = _window_lower(nlp, options), np.inf
-    for part in ("pd_rate", "limits"):
+    for part in ("pd_rate", "pd_jump", "limits"):
         if part in nlp.rows:
             a, b = nlp.rows[part]
             lbg[a:b], ubg[a:b] = -1.0, 1.0
@@ -1200,6 +1226,8 @@ def _binding(nlp: _NLP, g, lbg, ubg, times, P: np.ndarray) -> tuple[Violation, .
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
     if "pd_rate" in nlp.rows:
         named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
+    if "pd_jump" in nlp.rows:
+        named += [(PD_JUMP, times[k]) for k in range(nlp.N)]  # each interval's start node
     unit = np.ones(nlp.rows["limits"][1] if "limits" in nlp.rows else len(named))
     if "limits" in nlp.rows:
         first = nlp.N - nlp.final_intervals

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rlplan.errors import ScenarioError
-from rlplan.limits import joint_shares, limit_use, limit_uses, plan_torques
+from rlplan.limits import joint_shares, limit_use, plan_torques
 from rlplan.scenario import load_scenario
 
 JOINTS = 6
@@ -79,7 +79,7 @@ def test_the_nlp_limit_rows_are_the_rates_and_torques_over_their_limits(paper_ba
     y[JOINTS + dependent] = 0.0
     a0, a1 = rng.uniform(-1e-3, 1e-3, JOINTS), rng.uniform(-1e-3, 1e-3, JOINTS)
     a0[dependent] = a1[dependent] = 0.0
-    out = t.interval(y, a0, a1, P)
+    out = t.interval(y, a0, a1, P, a0)  # the same accelerations before: no jerk jump (the limits do not depend on it)
     y_next, rows = np.asarray(out[0]).ravel(), np.asarray(out[5]).ravel()
     kinds = t.interval_limits
     end = [r for r, (quantity, joint, s_) in enumerate(kinds) if quantity == "rate" and s_ == 1.0 and joint >= 0]

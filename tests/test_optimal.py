@@ -214,12 +214,73 @@ def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum
         ratios.append(ratio)
         return real_tightened(P, structure, ratio)
 
+    real_round, layouts = optimal._solve_round, []
+
+    def solve_round(nlp, *args, **kwargs):
+        layouts.append(set(nlp.rows))
+        return real_round(nlp, *args, **kwargs)
+
     monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
     monkeypatch.setattr(optimal, "_tightened", tightened)
+    monkeypatch.setattr(optimal, "_solve_round", solve_round)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
     assert ratios == [pytest.approx(0.5)] and result.refinements == 1, result.describe()
     assert result.success and result.pd_max_omega_base == simulated[-1] <= 1e-5
+    # the re-solve also bounds the estimate's jumps at the nodes, where the loop rings
+    assert ["pd_jump" in rows for rows in layouts] == [False, True] and all("pd_rate" in rows for rows in layouts)
+
+
+def test_the_pd_jump_row_is_the_verified_plans_torque_rate_jump(iii_c_optimum, paper_backend):
+    """At every joint-level node the jump row (times k_p and its bound) is the jump of
+    H̃_bm τ̇ / Ĩ_b that the verified plan's torques show there: τ̇ measured by central
+    differences on the plan's 10 ms grid a few samples either side, extrapolated to the node.
+    (The node's own sample is left out: the plan's accelerations are its rates' central
+    differences, which smear the jerk's jump over it.)"""
+    from rlplan.limits import plan_torques
+    from rlplan.optimal import _parameters, _transcription, _unpack
+
+    scenario, _, result = iii_c_optimum
+    structure, optimum, plan = scenario.robot.structure, result.optimum, result.plan
+    dependent = int(result.dependent[3:]) - 1
+    N, h = optimum.intervals, scenario.duration / optimum.intervals
+    P = _parameters(scenario, OptimalOptions(), dependent, h, 1.0, np.ones(6), 1.0)
+    scale = _unpack(P, structure)["kp"][0] * _unpack(P, structure)["pd_bound"][0]
+    mask = 1.0 - np.eye(6)[dependent]
+    u, A = optimum.phi_dot * mask, optimum.phi_ddot * mask
+    t = _transcription(structure)
+    tau, dt = plan_torques(paper_backend, scenario.robot.parameters(), plan), 0.01
+    assert np.allclose(np.diff(plan.t[: int(round((N - 1) * h / dt))]), dt)
+
+    def rate(i):  # τ̇ at sample i
+        return (tau[i + 1] - tau[i - 1]) / (2 * dt)
+
+    rows, measured = [], []
+    for k in range(1, N - 1):  # the joint-level nodes (the last window is task level)
+        rows.append(float(t.interval(np.concatenate([optimum.phi[k], u[k]]), A[k], A[k + 1], P, A[k - 1])[6]) * scale)
+        reaction = np.asarray(t.rate(optimum.phi[k], u[k], A[k], P)[4]).ravel()
+        i = int(np.flatnonzero(np.isclose(plan.t, k * h))[0])
+        after, before = 2 * rate(i + 3) - rate(i + 6), 2 * rate(i - 3) - rate(i - 6)
+        measured.append(reaction @ (after - before))
+    measured = np.array(measured)
+    assert np.abs(measured).max() > 1e-5  # the jumps are of the order of the target (1e-5 rad/s): the row is not vacuous
+    np.testing.assert_allclose(rows, measured, rtol=0, atol=1e-4 * np.abs(measured).max())
+
+
+def test_the_pd_jump_rows_are_named_at_their_nodes():
+    from rlplan.optimal import PD_JUMP, _binding, _bounds, _nlp, _parameters
+
+    scenario = load_scenario("paper:III-C")
+    nlp = _nlp((3, 3), 4, 1, pd_jump=True)
+    assert nlp.rows["pd_jump"][1] - nlp.rows["pd_jump"][0] == 4
+    lbg, ubg = _bounds(nlp, OptimalOptions())
+    a, _ = nlp.rows["pd_jump"]
+    assert lbg[a] == -1.0 and ubg[a] == 1.0
+    g = np.clip(np.zeros_like(lbg), lbg, ubg)
+    g[a + 2] = 1.5  # the jump at node 2
+    P = _parameters(scenario, OptimalOptions(), 0, 30.0, 1.0, np.ones(6), 1.0)
+    (violation,) = _binding(nlp, g, lbg, ubg, 30.0 * np.arange(5), P)
+    assert violation.name == PD_JUMP and violation.where == "t = 60.0 s" and violation.worst == pytest.approx(0.5)
 
 
 def test_tightening_lowers_only_the_pd_bound():
@@ -322,8 +383,8 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
     assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them
 
 
-@pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}), (2, {"dense": True, "path_J": True, "limits": True}),
-                                           (2, {"pd": False})])
+@pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}),
+                                           (2, {"dense": True, "path_J": True, "limits": True, "pd_jump": True}), (2, {"pd": False})])
 def test_the_split_derivatives_are_the_nlps_own(parts, layout):
     """The objective gradient, the constraint Jacobian and the Lagrangian Hessian summed from
     parts evaluated on their own threads equal CasADi's derivatives of the whole NLP, at random
