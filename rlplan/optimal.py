@@ -138,8 +138,8 @@ ESTIMATE_SHARE = 0.5
 TIGHTEN = 0.8
 #: the row name of the PD estimate's jump at a node (``_binding``), bounded in a re-solve after a
 #: plan that turns the base too fast under PD. Measured 2026-12-17 in the trade study
-#: (benchmarks/optimal_continuation.py): 13 of its 16 cases meet the target, against 10
-#: without; the first solve is unchanged
+#: (benchmarks/optimal_continuation.py --compare): within the target 12 of its 16 cases from
+#: the neighbour's optimum (10 without) and 13 of 16 from strategy C (7 without)
 PD_JUMP = "PD base-rate jump at a node"
 #: where in an interval (fractions of it) the independent joints' rates are held within their limits
 RATE_FRACTIONS = tuple(j / 8 for j in range(1, 9))
@@ -610,7 +610,7 @@ def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
     ordinary intervals, then the final window's finer ones; the limits' rows as one column.
     Y (2n, N+1), A (n, N+1), MX or numbers."""
     N = Y.shape[1] - 1
-    before = ca.horzcat(A[:, :1], A[:, : N - 1])  # at rest before the start: no jerk there
+    before = ca.horzcat(A[:, :1], A[:, : N - 1])  # the first interval's is its own start's: no jerk before the start
     ordinary = t.interval.map(first, "serial")(Y[:, :first], A[:, :first], A[:, 1 : first + 1], P, before[:, :first])
     final = t.final_interval.map(N - first, "serial")(Y[:, first:N], A[:, first:N], A[:, first + 1 :], P, before[:, first:])
     # the limits' rows differ in number between the two kinds of interval: one column, interval after interval
@@ -649,7 +649,8 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
     if pd:
         parts["pd_rate"] = ca.vec(pd_rate)
-    if pd and pd_jump:
+    assert pd or not pd_jump, "the jump rows share the PD estimate's bound"
+    if pd_jump:
         parts["pd_jump"] = ca.vec(pd_jump_rows)
     if limits:
         parts["limits"] = ca.vec(limit_rows)

@@ -263,15 +263,38 @@ def test_the_pd_jump_row_is_the_verified_plans_torque_rate_jump(iii_c_optimum, p
         after, before = 2 * rate(i + 3) - rate(i + 6), 2 * rate(i - 3) - rate(i - 6)
         measured.append(reaction @ (after - before))
     measured = np.array(measured)
-    assert np.abs(measured).max() > 1e-5  # the jumps are of the order of the target (1e-5 rad/s): the row is not vacuous
+    # the largest jump turns the base at a tenth of the target (1e-5 rad/s) or more: the rows are not vacuous
+    assert np.abs(measured).max() / _unpack(P, structure)["kp"][0] > 1e-6
     np.testing.assert_allclose(rows, measured, rtol=0, atol=1e-4 * np.abs(measured).max())
+
+
+def test_the_nlps_jump_rows_are_its_intervals_own_with_the_previous_accelerations():
+    """g's jump rows are each interval's (ordinary and final window) at the previous node's
+    accelerations, and the first interval's at its own start's: no jerk before the start."""
+    import casadi as ca
+
+    from rlplan.optimal import _nlp, _transcription
+
+    N, n = 5, 6
+    nlp = _nlp((3, 3), N, 2, pd=True, limits=True, pd_jump=True)
+    t = _transcription((3, 3))
+    rng = np.random.default_rng(7)
+    Y, A = 0.3 * rng.normal(size=(N + 1, 2 * n)), 1e-3 * rng.normal(size=(N + 1, n))
+    P = rng.uniform(0.5, 1.5, nlp.problem["p"].numel())
+    g = np.asarray(ca.Function("g", [nlp.problem["x"], nlp.problem["p"]], [nlp.problem["g"]])(
+        np.concatenate([Y.ravel(), A.ravel()]), P)).ravel()
+    a, b = nlp.rows["pd_jump"]
+    direct = [float((t.interval if k < N - 2 else t.final_interval)(Y[k], A[k], A[k + 1], P, A[max(k - 1, 0)])[6])
+              for k in range(N)]
+    assert np.abs(direct).max() > 0
+    np.testing.assert_allclose(g[a:b], direct, rtol=1e-12, atol=1e-14 * np.abs(direct).max())
 
 
 def test_the_pd_jump_rows_are_named_at_their_nodes():
     from rlplan.optimal import PD_JUMP, _binding, _bounds, _nlp, _parameters
 
     scenario = load_scenario("paper:III-C")
-    nlp = _nlp((3, 3), 4, 1, pd_jump=True)
+    nlp = _nlp((3, 3), 4, 1, limits=True, pd_jump=True)
     assert nlp.rows["pd_jump"][1] - nlp.rows["pd_jump"][0] == 4
     lbg, ubg = _bounds(nlp, OptimalOptions())
     a, _ = nlp.rows["pd_jump"]
