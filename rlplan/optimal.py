@@ -628,6 +628,7 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     ``limits``: with the joint-rate and torque rows. Rows that are not imposed
     are left out, not given infinite bounds: their Hessian would still be paid (26 ms of 85 per
     iteration on III-C for the PD rows)."""
+    assert pd or not pd_jump, "the jump rows share the PD estimate's bound"
     t = _transcription(structure)
     n = sum(structure)
     Y = ca.MX.sym("Y", 2 * n, N + 1)
@@ -649,7 +650,6 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
     if pd:
         parts["pd_rate"] = ca.vec(pd_rate)
-    assert pd or not pd_jump, "the jump rows share the PD estimate's bound"
     if pd_jump:
         parts["pd_jump"] = ca.vec(pd_jump_rows)
     if limits:

@@ -245,7 +245,7 @@ def test_the_pd_jump_row_is_the_verified_plans_torque_rate_jump(iii_c_optimum, p
     dependent = int(result.dependent[3:]) - 1
     N, h = optimum.intervals, scenario.duration / optimum.intervals
     P = _parameters(scenario, OptimalOptions(), dependent, h, 1.0, np.ones(6), 1.0)
-    scale = _unpack(P, structure)["kp"][0] * _unpack(P, structure)["pd_bound"][0]
+    kp, bound = _unpack(P, structure)["kp"][0], _unpack(P, structure)["pd_bound"][0]
     mask = 1.0 - np.eye(6)[dependent]
     u, A = optimum.phi_dot * mask, optimum.phi_ddot * mask
     t = _transcription(structure)
@@ -257,14 +257,14 @@ def test_the_pd_jump_row_is_the_verified_plans_torque_rate_jump(iii_c_optimum, p
 
     rows, measured = [], []
     for k in range(1, N - 1):  # the joint-level nodes (the last window is task level)
-        rows.append(float(t.interval(np.concatenate([optimum.phi[k], u[k]]), A[k], A[k + 1], P, A[k - 1])[6]) * scale)
+        rows.append(float(t.interval(np.concatenate([optimum.phi[k], u[k]]), A[k], A[k + 1], P, A[k - 1])[6]) * kp * bound)
         reaction = np.asarray(t.rate(optimum.phi[k], u[k], A[k], P)[4]).ravel()
         i = int(np.flatnonzero(np.isclose(plan.t, k * h))[0])
         after, before = 2 * rate(i + 3) - rate(i + 6), 2 * rate(i - 3) - rate(i - 6)
         measured.append(reaction @ (after - before))
     measured = np.array(measured)
     # the largest jump turns the base at a tenth of the target (1e-5 rad/s) or more: the rows are not vacuous
-    assert np.abs(measured).max() / _unpack(P, structure)["kp"][0] > 1e-6
+    assert np.abs(measured).max() / kp > 1e-6
     np.testing.assert_allclose(rows, measured, rtol=0, atol=1e-4 * np.abs(measured).max())
 
 
