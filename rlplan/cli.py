@@ -429,6 +429,15 @@ def parser() -> argparse.ArgumentParser:
                    help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; measured before the "
                         "current barrier settings, 0.01 took about half the iterations on III-C, but in one "
                         "neighbouring case found a worse optimum)")
+    p.add_argument("--objective", choices=("energy", "kinetic"), default="energy",
+                   help="what to minimise: ∫ τᵀτ dt (default) or ∫ φ̇ᵀ H_m φ̇ dt")
+    p.add_argument("--jerk-weight", type=float, default=None,
+                   help="weight of ∫ |φ⃛|² dt beside the objective (default 100, in the torque energy's units)")
+    p.add_argument("--orientation", action="append", default=[], metavar="ARM=ANGLE",
+                   help="a hand's angle (rad) wanted at capture, as a cost (ARM: 1 for ee1); repeatable")
+    p.add_argument("--capture-angular-velocity", action="append", default=[], metavar="ARM",
+                   help="this hand (1 for ee1) ends turning at the object's spin rate, exactly; repeatable, "
+                        "as far as the robot's redundancy allows")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
     p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")

@@ -57,7 +57,8 @@ more solves at most). A refinement that fails leaves the last verified plan as t
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
-grapple points' velocity.
+grapple points' velocity, and the hands of ``capture_angular_velocity`` turn at the object's
+spin rate (as the grapple frames do).
 
 **Verified plan.** The solution is re-planned by the exact planners (``plan_segments``):
 - a joint-level segment (eq 17) with the independent joints on C2 quintic splines through the
@@ -65,14 +66,15 @@ grapple points' velocity.
 - then a task-level segment (eq 15) over the final window. There the end-effectors follow the
   joint-level path, corrected by quintics that take up the integration error, so the grapple
   points and their velocity are met exactly. The orientations follow the path through the
-  null-space term (ξ̇ = the path's twist).
+  null-space term (ξ̇ = the path's twist); the angle of a hand of ``capture_angular_velocity``
+  is prescribed too, corrected so that its rate ends at the spin rate exactly.
 
 That plan is integrated with error control and is reactionless to rounding. Every margin is
 measured again on its fine grid.
 
-Only the robot's structure, N and the final window shape the NLP's graph. Everything else is
-an NLP parameter: the robot's parameters, the start, the object, the margins, the weights and
-the dependent joint. One expanded NLP (SX, exact Hessian, MUMPS) therefore serves every
+Only the robot's structure, N, the final window and the rows imposed shape the NLP's graph.
+Everything else is an NLP parameter: the robot's parameters, the start, the object, the
+margins, the weights and the dependent joint. One expanded NLP (SX, exact Hessian, MUMPS) therefore serves every
 scenario of that shape in a process.
 """
 
@@ -93,7 +95,7 @@ import numpy as np
 from . import planar as kin
 from .backend import Backend, load_backend
 from .collision import clearances
-from .coordinates import coordinate_names, mask_of
+from .coordinates import coordinate_names, mask_of, max_independent
 from .errors import ScenarioError
 from .ik import arm_ik
 from .limits import QUANTITIES, LimitUse, has_limits, joint_shares, plan_limit_uses, plan_torques
@@ -123,6 +125,8 @@ BACK_OFF = 1e-3
 END_EFFECTOR_CLEARANCE = "object clearance (end-effector)"
 #: the name of the rows of the rest of the hand's last stretch
 HAND_CLEARANCE = "object clearance (hand)"
+#: the name of the rows of the hands' angular rates at capture (``capture_angular_velocity``)
+CAPTURE_RATE = "capture angular velocity"
 #: where inside an interval (fractions of it) the margins are imposed: the middle, and all
 #: three when a solution with the middles only collides between them
 CHECK_FRACTIONS = (0.25, 0.5, 0.75)
@@ -164,13 +168,20 @@ class OptimalOptions:
     ``tip_exclusion`` m of each end-effector link are exempt from the object: it grasps it);
     objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt); jerk_weight : (N m s^2)^2
     per rad^2, the weight of ∫ |φ⃛|² dt beside the objective, which keeps the torque history
-    smooth; pd_base_rate : rad/s, the largest |ω_b| wanted when the plan is simulated under the
-    scenario's PD law (eq 13): the NLP bounds its estimate of it (|H̃_bm τ̇| / (Ĩ_b k_p), see
+    smooth (in the torque energy's units: against the kinetic objective the default is weak, and
+    on III-C that optimum met the PD target with 1e5, not with 100); pd_base_rate : rad/s, the
+    largest |ω_b| wanted when the plan is simulated under the scenario's PD law (eq 13): the NLP
+    bounds its estimate of it (|H̃_bm τ̇| / (Ĩ_b k_p), see
     the module's docstring) at ESTIMATE_SHARE of this, the verified plan is simulated, and a
     plan over it is solved again with the bound lowered and the estimate's jumps at the nodes
     bounded too (``PD_JUMP``); None: not imposed (nor under computed
     torque, which does not lag); orientation : {arm index: angle (rad)} wanted at capture,
-    weighted by ``orientation_weight``; mu_strategy : IPOPT's barrier rule, "monotone" or
+    weighted by ``orientation_weight``; capture_angular_velocity : arm indices whose hand turns
+    with the object at capture (its angular rate equal to the spin rate, as the grapple frame
+    turns), an equality in the NLP and met exactly by the verified plan, whose closing segment
+    then prescribes those hands' angles too; a reactionless plan prescribes at most n - 1 task
+    rates (one reaction row), so with both hands' translations the paper's robot can match one
+    hand's angular rate, not both; mu_strategy : IPOPT's barrier rule, "monotone" or
     "adaptive" (with the probing oracle; measured 2026-12-16, before FIRST_SOLVE: on III-C from
     strategy C 63 iterations instead of 177 to the same optimum, but in the III-C sweep it failed
     at 0.04 rad/s, 90 s, where the monotone rule converges; FIRST_SOLVE's barrier_tol_factor
@@ -196,6 +207,7 @@ class OptimalOptions:
     pd_base_rate: float | None = 1e-5
     orientation: dict = field(default_factory=dict)
     orientation_weight: float = 1.0
+    capture_angular_velocity: tuple[int, ...] = ()
     mu_strategy: str = "monotone"
     mu_init: float = 0.1
     max_time: float = 60.0
@@ -223,6 +235,12 @@ class OptimalOptions:
         for arm, angle in self.orientation.items():
             if not (isinstance(arm, int) and _is_number(angle)):
                 raise ScenarioError(f"optimal.orientation.{arm}", f"must map an arm index to an angle (rad), got {angle!r}")
+        arms = self.capture_angular_velocity
+        if not (isinstance(arms, (tuple, list)) and all(isinstance(a, int) and not isinstance(a, bool) for a in arms)):
+            raise ScenarioError("optimal.capture_angular_velocity", f"must be a tuple of arm indices, got {arms!r}")
+        if len(set(arms)) != len(arms):
+            raise ScenarioError("optimal.capture_angular_velocity", f"lists an arm twice: {arms!r}")
+        object.__setattr__(self, "capture_angular_velocity", tuple(sorted(arms)))
 
 
 def _is_number(value) -> bool:
@@ -358,7 +376,7 @@ def _layout(structure: tuple[int, ...]) -> tuple[tuple[str, int], ...]:
     return (("p", n_parameters(structure)), ("theta_b", 1), ("com", 2), ("h", 1), ("select", n), ("center", 2),
             ("keep_out", 1), ("radius", 1), ("tip", 1), ("half", 2), ("base_back_off", 1), ("sign_J", k), ("S_task_scale", 1), ("w_energy", 1), ("w_kinetic", 1), ("w_jerk", 1), ("kp", 1), ("pd_bound", 1),
             ("rate_scale", n), ("torque_scale", n), ("scale", 1), ("target", 2 * k), ("target_v", 2 * k), ("theta_wanted", k), ("theta_weight", k),
-            ("select_task", kin.TASK_DIM * k), ("mask", n))
+            ("select_task", kin.TASK_DIM * k), ("mask", n), ("spin", 1))
 
 
 def _unpack(P, structure) -> dict:
@@ -550,14 +568,16 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
                                ["y_next", "cost", "phi_checks", "pd_rate", "energy", "limits", "pd_jump"], {"cse": True})
         return function, tuple(kinds)
 
-    # capture: translations and their velocities at T; the orientation wanted as a cost
+    # capture: translations and their velocities at T; the hands' angular rates less the
+    # object's spin (imposed for ``capture_angular_velocity``'s arms); the orientation wanted as a cost
     pose = symbolic["ee_pose"](q, P["p"])
     twist = ca.horzcat(*symbolic["jacobians"](q, P["p"])[:2]) @ qdot
     rows = [kin.TASK_DIM * arm + j for arm in range(k) for j in range(len(TRANSLATIONS))]
-    angles = ca.vertcat(*[pose[kin.TASK_DIM * arm + 2] for arm in range(k)])
-    orientation = ca.sum1(P["theta_weight"] * (angles - P["theta_wanted"]) ** 2)
+    turning = [kin.TASK_DIM * arm + kin.TASK_NAMES.index("theta") for arm in range(k)]
+    orientation = ca.sum1(P["theta_weight"] * (pose[turning] - P["theta_wanted"]) ** 2)
     capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
-                          [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation], {"cse": True})
+                          [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation,
+                           h * (twist[turning] - P["spin"])], {"cse": True})
     ordinary, ordinary_limits = interval("interval", 1)
     final, final_limits = interval("final_interval", FINAL_STEPS)
     return _Transcription(rate, ordinary, final, node, node_clear, window, capture, node_names, window_names, ordinary_limits,
@@ -620,12 +640,13 @@ def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
 
 @lru_cache(maxsize=16)
 def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False,
-         pd: bool = True, limits: bool = False, pd_jump: bool = False) -> _NLP:
+         pd: bool = True, limits: bool = False, pd_jump: bool = False, angular: tuple[int, ...] = ()) -> _NLP:
     """The MX problem: node states and accelerations as variables, the interval map.
     ``dense``: the margins at every interval's CHECK_FRACTIONS, not only its middle; ``path_J``:
     with the rows of det J_gk along the path (``J_margin_path``); ``pd``: with the PD base-rate
     estimate's rows, and ``pd_jump`` with its jumps at the nodes (a re-solve's, ``PD_JUMP``);
-    ``limits``: with the joint-rate and torque rows. Rows that are not imposed
+    ``limits``: with the joint-rate and torque rows; ``angular``: the arms whose hands' angular
+    rates at capture are the object's spin (``capture_angular_velocity``). Rows that are not imposed
     are left out, not given infinite bounds: their Hessian would still be paid (26 ms of 85 per
     iteration on III-C for the PD rows)."""
     assert pd or not pd_jump, "the jump rows share the PD estimate's bound"
@@ -646,8 +667,10 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     values = t.window.map(len(middles) + 1, "serial")(ca.horzcat(Y[:n, first], *middles), P)
     dets = values[1:, :]
     window = ca.vertcat(values[0, :], dets**2, ca.horzcat(dets[:, :-1] * dets[:, 1:], ca.MX.zeros(dets.shape[0], 1)))
-    capture, orientation = t.capture(Y[:, -1], P)
+    capture, orientation, turning = t.capture(Y[:, -1], P)
     parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
+    if angular:
+        parts["capture_rate"] = turning[list(angular)]
     if pd:
         parts["pd_rate"] = ca.vec(pd_rate)
     if pd_jump:
@@ -658,6 +681,7 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     owners = {"continuity": np.repeat(np.arange(N), 2 * n),
               "margins": np.repeat([math.ceil(w) - 1 for w in margin_points], per_point),
               "window": np.full(window.numel(), N - 1), "capture": np.full(capture.numel(), N - 1),
+              "capture_rate": np.full(len(angular), N - 1),
               "pd_rate": np.repeat(np.arange(N), 2), "pd_jump": np.arange(N),
               "limits": np.concatenate([np.repeat(np.arange(first), len(t.interval_limits)),
                                         np.repeat(np.arange(first, N), len(t.final_limits))])}
@@ -835,7 +859,7 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         if not 0 <= arm < k:
             raise ScenarioError(f"optimal.orientation.{arm}", f"is not an arm index (0 to {k - 1})")
         wanted[arm], weight[arm] = angle, options.orientation_weight
-    mask_t = mask_of("task", structure, _independent(structure), "optimal")
+    mask_t = mask_of("task", structure, _independent(structure, options.capture_angular_velocity), "optimal")
     values = {
         "p": p, "theta_b": [q0[2]], "com": com, "h": [h], "select": np.eye(n)[dependent] / abs(Htilde0[dependent]),
         "center": obj.center, "keep_out": [obj.radius + options.clearance], "radius": [obj.radius], "tip": [options.tip_exclusion],
@@ -848,6 +872,7 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         "target": [obj.grapple[a][j] for a in range(k) for j in range(2)],
         "target_v": [obj.grapple_velocity(a)[j] for a in range(k) for j in range(2)],
         "theta_wanted": wanted, "theta_weight": weight, "select_task": mask_t, "mask": 1.0 - np.eye(n)[dependent],
+        "spin": [obj.spin_rate],
     }
     return np.concatenate([np.asarray(values[name], dtype=float).ravel() for name, _ in _layout(structure)])
 
@@ -905,8 +930,10 @@ def _backed_off(P: np.ndarray, structure, contacts) -> np.ndarray:
     return P
 
 
-def _independent(structure) -> tuple[str, ...]:
-    return tuple(f"ee{a + 1}.{c}" for a in range(len(structure)) for c in TRANSLATIONS)
+def _independent(structure, angular: tuple[int, ...] = ()) -> tuple[str, ...]:
+    """The closing task-level segment's independent coordinates: every hand's translations, and
+    the angles of the hands in ``angular`` (``capture_angular_velocity``)."""
+    return tuple(f"ee{a + 1}.{c}" for a in range(len(structure)) for c in TRANSLATIONS) + tuple(f"ee{a + 1}.theta" for a in angular)
 
 
 def cold_start(scenario: Scenario, times: np.ndarray) -> np.ndarray:
@@ -985,10 +1012,18 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     if not 1 <= final_intervals < N or (options.final is not None and abs(final_intervals * h - options.final) > 1e-9 * T):
         raise ScenarioError("optimal.final", f"must be a whole number of intervals ({h:g} s each) shorter than the duration "
                                              f"({T:g} s), got {options.final!r}")
+    angular = options.capture_angular_velocity
+    if any(not 0 <= arm < len(structure) for arm in angular):
+        raise ScenarioError("optimal.capture_angular_velocity", f"{angular} are not all arm indices (0 to {len(structure) - 1})")
+    free = max_independent("task", structure) - len(TRANSLATIONS) * len(structure)
+    if len(angular) > free:
+        raise ScenarioError("optimal.capture_angular_velocity",
+                            f"{len(angular)} hands cannot all turn with the object: beside the hands' translations a "
+                            f"reactionless plan of {n} joints prescribes {free} more task rate(s)")
     # the dependent joint: where |Htilde_bm| is largest at the start, so its entry stays far from zero
     Htilde0 = np.asarray(symbolic["reaction_rows"](q0, p)[0]).ravel()
     dependent = int(np.argmax(np.abs(Htilde0)))
-    mask_t = mask_of("task", structure, _independent(structure), "optimal")
+    mask_t = mask_of("task", structure, _independent(structure, angular), "optimal")
     S_bh0 = float(symbolic["singularity"](q0, mask_t, np.zeros(n), p)[1])
     if isinstance(warm_start, OptimalResult):
         warm_start = warm_start.optimum
@@ -1031,14 +1066,15 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     rounds: list[_Round] = []
     dense = jumps = False
     for attempt in range(1 + REFINEMENTS):
-        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited, jumps)
+        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited, jumps,
+                   angular)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
                               refine=attempt > 0 or from_optimum)
         if solved.success:
             Y, A = _split(solved.x, n, N)
-            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals)
+            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals, angular)
             c = clearances(plan, scenario, backend)
             uses = plan_limit_uses(backend, scenario.robot, plan) if plan.ok else ()
             solved = replace(solved, plan=plan, clearances=c, limits=uses,
@@ -1225,6 +1261,8 @@ def _binding(nlp: _NLP, g, lbg, ubg, times, P: np.ndarray) -> tuple[Violation, .
     named += [(t.window_names[max(kind, 0)], h * nlp.window_points[point]) for kind, point in _window_rows(nlp)]
     half = (nlp.rows["capture"][1] - nlp.rows["capture"][0]) // 2
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
+    if "capture_rate" in nlp.rows:
+        named += [(CAPTURE_RATE, times[-1])] * (nlp.rows["capture_rate"][1] - nlp.rows["capture_rate"][0])
     if "pd_rate" in nlp.rows:
         named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
     if "pd_jump" in nlp.rows:
@@ -1269,12 +1307,14 @@ def _interrupts_recorded():
         signal.signal(signal.SIGINT, previous)
 
 
-def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: int, split: int) -> Plan:
+def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: int, split: int,
+           angular: tuple[int, ...] = ()) -> Plan:
     """The exact planners run on the optimised path: joint level (eq 17) with the independent
     joints on C2 quintic splines through the NLP's nodes, and over the final window task level
     (eq 15). There the end-effectors follow that joint-level path and the orientations follow
     it through xi_dot. Quintics added to the translations take up the RK4 error, so the grapple
-    points and their velocity are met exactly."""
+    points and their velocity are met exactly; the hands of ``angular`` keep the path's final
+    angle and end turning at the object's spin rate."""
     structure = scenario.robot.structure
     n, p = sum(structure), scenario.robot.parameters()
     joints = coordinate_names("joint", structure)
@@ -1292,10 +1332,13 @@ def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: in
     pose, twist = path.x_h[window], path.xdot_h[window]
     rate = np.gradient(twist, t_w, axis=0, edge_order=2)
     obj = scenario.object
-    rows = [kin.TASK_DIM * arm + j for arm in range(len(structure)) for j in range(len(TRANSLATIONS))]
-    target = np.array([obj.grapple[arm][j] for arm in range(len(structure)) for j in range(len(TRANSLATIONS))])
-    target_v = np.array([obj.grapple_velocity(arm)[j] for arm in range(len(structure)) for j in range(len(TRANSLATIONS))])
-    names = _independent(structure)
+    arms = range(len(structure))
+    turning = [kin.TASK_DIM * arm + kin.TASK_NAMES.index("theta") for arm in angular]
+    rows = [kin.TASK_DIM * arm + j for arm in arms for j in range(len(TRANSLATIONS))] + turning
+    target = np.array([obj.grapple[arm][j] for arm in arms for j in range(len(TRANSLATIONS))] + [pose[-1, r] for r in turning])
+    target_v = np.array([obj.grapple_velocity(arm)[j] for arm in arms for j in range(len(TRANSLATIONS))]
+                        + [obj.spin_rate] * len(turning))
+    names = _independent(structure, angular)
     task = {}
     for r, row in enumerate(rows):
         fix = Quintic(0.0, T - t_split, 0.0, target[r] - pose[-1, row], 0.0, target_v[r] - twist[-1, row]).evaluate(t_w)
@@ -1321,6 +1364,29 @@ def strategy_plan(name: str, scenario: Scenario, backend: Backend) -> Plan:
                          scenario_hash=strategy.hash)
 
 
+def _arm_index(text: str, arms: int, flag: str) -> int:
+    """The index of arm number ``text`` (1 for ee1)."""
+    if not (text.strip().isdigit() and 1 <= int(text) <= arms):
+        raise ScenarioError(flag, f"arms are numbered 1 to {arms} (1 for ee1), got {text!r}")
+    return int(text) - 1
+
+
+def _arm_angles(values: list[str], arms: int, flag: str) -> dict[int, float]:
+    """{arm index: angle (rad)} from ARM=ANGLE strings."""
+    out = {}
+    for value in values:
+        arm, _, angle = value.partition("=")
+        index = _arm_index(arm, arms, flag)
+        try:
+            radians = float(angle)
+        except ValueError:
+            raise ScenarioError(flag, f"must be ARM=ANGLE with the angle in rad, got {value!r}") from None
+        if index in out or not math.isfinite(radians):
+            raise ScenarioError(flag, f"gives arm {arm} twice" if index in out else f"needs a finite angle, got {value!r}")
+        out[index] = radians
+    return out
+
+
 def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible) -> int:
     """``rlplan optimize``: solve, verify, save; exit non-zero with the binding constraints on failure."""
     from pathlib import Path
@@ -1328,9 +1394,15 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     from .results import plan_metadata, save_plan
 
     backend = make_backend(scenario.robot.structure, args)
+    arms = len(scenario.robot.structure)
+    choices = {"max_time": args.max_time, "objective": args.objective,
+               "orientation": _arm_angles(args.orientation, arms, "--orientation"),
+               "capture_angular_velocity": tuple(_arm_index(str(a), arms, "--capture-angular-velocity")
+                                                 for a in args.capture_angular_velocity),
+               **({} if args.jerk_weight is None else {"jerk_weight": args.jerk_weight})}
     if args.warm_start in ("none", "A", "B", "C"):
         warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-        options = OptimalOptions(max_time=args.max_time, mu_init=args.mu_init, **({"intervals": args.intervals} if args.intervals else {}))
+        options = OptimalOptions(mu_init=args.mu_init, **choices, **({"intervals": args.intervals} if args.intervals else {}))
     else:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():
@@ -1338,7 +1410,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         warm = Optimum.from_dict(plan_metadata(source).get("optimal", {}).get("nodes", {}), f"--warm-start {source}")
         if args.intervals and args.intervals != warm.intervals:
             raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
-        options = OptimalOptions(max_time=args.max_time, intervals=warm.intervals)
+        options = OptimalOptions(intervals=warm.intervals, **choices)
     result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")

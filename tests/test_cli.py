@@ -410,8 +410,37 @@ def test_bench_quick(long_runs, work):
 def test_optimize_help(env):
     result = rlplan(env, "optimize", "--help")
     assert_ok(result)
-    for option in ("--intervals", "--warm-start", "--max-time", "--mu-init", "--out"):
+    for option in ("--intervals", "--warm-start", "--max-time", "--mu-init", "--out", "--objective", "--jerk-weight",
+                   "--orientation", "--capture-angular-velocity"):
         assert option in result.stdout
+
+
+def test_optimize_passes_the_objective_and_capture_options_on(capsys, monkeypatch, work):
+    """Arms are numbered from 1 on the command line (ee1) and from 0 in OptimalOptions; the
+    solve itself is stubbed: what is checked is what reaches it."""
+    from rlplan import optimal
+
+    seen = []
+
+    def stub(scenario, backend, options, warm_start=None, warm_label="none", progress=None):
+        seen.append(options)
+        raise optimal.ScenarioError("stub", "stopped before solving")
+
+    monkeypatch.setattr(optimal, "optimize", stub)
+    result = run_main(capsys, "optimize", "paper:III-C", "--warm-start", "none", "--objective", "kinetic", "--jerk-weight", "1e5",
+                      "--orientation", "2=1.5", "--capture-angular-velocity", "2", "--out", work / "stub.npz")
+    assert result.returncode == 2 and "stopped before solving" in result.stderr
+    (options,) = seen
+    assert (options.objective, options.jerk_weight, options.orientation, options.capture_angular_velocity) == \
+        ("kinetic", 1e5, {1: 1.5}, (1,))
+
+
+@pytest.mark.parametrize("flag, value, reason", [("--orientation", "3=0.1", "numbered 1 to 2"), ("--orientation", "1=up", "in rad"),
+                                                 ("--orientation", "0=0.1", "numbered 1 to 2"),
+                                                 ("--capture-angular-velocity", "ee1", "numbered 1 to 2")])
+def test_optimize_refuses_a_bad_arm_option_naming_the_flag(capsys, flag, value, reason):
+    result = run_main(capsys, "optimize", "paper:III-C", "--warm-start", "none", flag, value)
+    assert result.returncode == 2 and flag in result.stderr and reason in result.stderr, result.stderr
 
 
 def test_optimize_runs_and_a_failed_solve_exits_4_naming_the_binding_constraints(env, work):

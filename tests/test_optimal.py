@@ -17,7 +17,8 @@ from rlplan.scenario import load_scenario
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
                                  {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"}, {"mu_strategy": "probing"},
-                                 {"mu_init": 0.0}, {"mu_init": "0.01"}])
+                                 {"mu_init": 0.0}, {"mu_init": "0.01"}, {"capture_angular_velocity": (1, 1)},
+                                 {"capture_angular_velocity": "1"}, {"capture_angular_velocity": (True,)}])
 def test_invalid_options_name_the_field(bad):
     with pytest.raises(ScenarioError) as info:
         OptimalOptions(**bad)
@@ -306,6 +307,22 @@ def test_the_pd_jump_rows_are_named_at_their_nodes():
     assert violation.name == PD_JUMP and violation.where == "t = 60.0 s" and violation.worst == pytest.approx(0.5)
 
 
+def test_the_capture_rate_row_is_named_and_an_equality():
+    from rlplan.optimal import CAPTURE_RATE, _binding, _bounds, _nlp, _parameters
+
+    scenario = load_scenario("paper:III-C")
+    nlp = _nlp((3, 3), 4, 1, angular=(1,))
+    a, b = nlp.rows["capture_rate"]
+    assert b - a == 1 and "capture_rate" not in _nlp((3, 3), 4, 1).rows
+    lbg, ubg = _bounds(nlp, OptimalOptions())
+    assert lbg[a] == ubg[a] == 0.0
+    g = np.clip(np.zeros_like(lbg), lbg, ubg)
+    g[a] = -0.3
+    P = _parameters(scenario, OptimalOptions(capture_angular_velocity=(1,)), 0, 30.0, 1.0, np.ones(6), 1.0)
+    (violation,) = _binding(nlp, g, lbg, ubg, 30.0 * np.arange(5), P)
+    assert violation.name == CAPTURE_RATE and violation.where == "t = end" and violation.worst == pytest.approx(0.3)
+
+
 def test_tightening_lowers_only_the_pd_bound():
     from rlplan.optimal import TIGHTEN, _layout, _tightened, _unpack
 
@@ -407,7 +424,8 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
 
 
 @pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}),
-                                           (2, {"dense": True, "path_J": True, "limits": True, "pd_jump": True}), (2, {"pd": False})])
+                                           (2, {"dense": True, "path_J": True, "limits": True, "pd_jump": True, "angular": (1,)}),
+                                           (2, {"pd": False})])
 def test_the_split_derivatives_are_the_nlps_own(parts, layout):
     """The objective gradient, the constraint Jacobian and the Lagrangian Hessian summed from
     parts evaluated on their own threads equal CasADi's derivatives of the whole NLP, at random
@@ -454,3 +472,94 @@ def test_the_derivative_parts_are_contiguous_runs_of_about_equal_work():
             shares = np.array([work[owner == j].sum() for j in range(parts)])
             assert shares.max() - shares.min() <= work.max()
     assert _shares(nlp, 2, start).tolist() == [0] * 8 + [1] * 4 and _shares(nlp, 2).tolist() == [0] * 7 + [1] * 5
+
+
+def test_a_hand_turns_with_the_object_at_capture_when_asked(iii_c_optimum, paper_backend):
+    """``capture_angular_velocity``: the verified plan's second hand ends turning at the object's
+    spin rate (the grapple frame's), exactly, while both hands still meet their grapple points at
+    their velocity, reactionless, clear and within the PD target. Without it the hand does not
+    (so the row is not vacuous): III-C's optimum ends it at 0.016 rad/s against 0.02."""
+    scenario, _, base = iii_c_optimum
+    spin, hand = scenario.object.spin_rate, 3 * 1 + 2  # ee2.theta
+    assert abs(base.plan.xdot_h[-1, hand] - spin) > 1e-3
+    result = optimize(scenario, paper_backend, OptimalOptions(capture_angular_velocity=(1,)), warm_start=base, warm_label="optimum")
+    assert result.success, result.describe()
+    plan = result.plan
+    assert plan.xdot_h[-1, hand] == pytest.approx(spin, abs=1e-9)
+    obj = scenario.object
+    for arm in range(2):
+        np.testing.assert_allclose(plan.x_h[-1, 3 * arm : 3 * arm + 2], obj.grapple[arm], atol=1e-8)
+        np.testing.assert_allclose(plan.xdot_h[-1, 3 * arm : 3 * arm + 2], obj.grapple_velocity(arm), atol=1e-8)
+    assert np.max(plan.residual) < 1e-10 and np.max(np.abs(plan.qdot[:, 2])) < 1e-12
+    assert result.pd_max_omega_base <= 1e-5
+    assert result.energy < 1.05 * base.energy  # measured 2026-12-17: 0.6 % more
+
+
+def test_more_turning_hands_than_the_redundancy_allows_are_refused_before_solving(paper_backend):
+    """Beside four translations a reactionless plan of six joints prescribes one more task rate:
+    one hand's angular rate, not both."""
+    scenario = load_scenario("paper:III-C")
+    for arms, reason in (((0, 1), "cannot all turn"), ((2,), "arm indices")):
+        with pytest.raises(ScenarioError, match=reason) as info:
+            optimize(scenario, paper_backend, OptimalOptions(capture_angular_velocity=arms))
+        assert info.value.field == "optimal.capture_angular_velocity"
+
+
+def test_the_capture_rate_row_is_the_hands_angular_rate_less_the_spin():
+    """g's capture_rate row is h (θ̇_hand - spin) at the final node, θ̇_hand from the independent
+    NumPy model (complex step, the base twist from zero momentum) at the node's joint rates."""
+    import casadi as ca
+    import reference_model as ref
+
+    from rlplan.optimal import _nlp, _parameters, _transcription
+
+    scenario = load_scenario("paper:III-C")
+    robot, N, n, h = scenario.robot, 4, 6, 30.0
+    nlp = _nlp((3, 3), N, 1, angular=(0,))
+    P = _parameters(scenario, OptimalOptions(capture_angular_velocity=(0,)), 0, h, 1.0, np.ones(6), 1.0)
+    rng = np.random.default_rng(3)
+    Y = np.hstack([scenario.q0[3:] + 0.2 * rng.normal(size=(N + 1, n)), 0.05 * rng.normal(size=(N + 1, n))])
+    A = np.zeros((N + 1, n))
+    Y[:, n] = 0.0  # the dependent joint's own rate is not a decision
+    g = np.asarray(ca.Function("g", [nlp.problem["x"], nlp.problem["p"]], [nlp.problem["g"]])(
+        np.concatenate([Y.ravel(), A.ravel()]), P)).ravel()
+    a, b = nlp.rows["capture_rate"]
+    phi = Y[N, :n]
+    phi_dot = np.asarray(_transcription((3, 3)).rate(phi, Y[N, n:], A[N], P)[0]).ravel()
+    q = np.concatenate([[0.0, 0.0, scenario.q0[2]], phi])
+    v = np.concatenate([ref.zero_momentum_base_velocity(robot, q, phi_dot), phi_dot])
+    assert abs(v[2]) < 1e-12  # eq 17's rates are reactionless
+    eps = 1e-30
+    hand_rate = np.imag(ref.ee_poses(robot, q + 1j * eps * v))[2] / eps
+    assert b - a == 1 and abs(hand_rate - scenario.object.spin_rate) > 1e-3
+    assert g[a] == pytest.approx(h * (hand_rate - scenario.object.spin_rate), rel=1e-12, abs=1e-14)
+
+
+def test_the_objective_options_are_the_quantities_they_name():
+    """The kinetic density is φ̇ᵀ H_m φ̇ (twice the NumPy model's kinetic energy with the base at
+    rest), and the orientation term is the weighted square of the hand's angle at capture less
+    the wanted one, the angle from the NumPy model."""
+    import casadi as ca
+    import reference_model as ref
+
+    from rlplan.optimal import _nlp, _parameters, _transcription
+
+    scenario = load_scenario("paper:III-C")
+    robot, N, n = scenario.robot, 4, 6
+    rng = np.random.default_rng(5)
+    phi, u, accel = scenario.q0[3:] + 0.3 * rng.normal(size=n), 0.05 * rng.normal(size=n), 1e-3 * rng.normal(size=n)
+    q = np.concatenate([[0.0, 0.0, scenario.q0[2]], phi])
+    P = _parameters(scenario, OptimalOptions(objective="kinetic"), 0, 30.0, 1.0, np.ones(6), 1.0)
+    phi_dot, density = (np.asarray(v).ravel() for v in _transcription((3, 3)).rate(phi, u, accel, P)[:2])
+    assert density[0] == pytest.approx(2 * ref.kinetic_energy(robot, q, np.concatenate([np.zeros(3), phi_dot])), rel=1e-12)
+
+    nlp = _nlp((3, 3), N, 1)
+    f = ca.Function("f", [nlp.problem["x"], nlp.problem["p"]], [nlp.problem["f"]])
+    Y, A = np.tile(np.concatenate([phi, u]), (N + 1, 1)), np.zeros((N + 1, n))
+    x = np.concatenate([Y.ravel(), A.ravel()])
+    wanted = {0: 0.4, 1: -1.1}
+    plain = float(f(x, _parameters(scenario, OptimalOptions(), 0, 30.0, 1.0, np.ones(6), 1.0)))
+    turned = float(f(x, _parameters(scenario, OptimalOptions(orientation=wanted, orientation_weight=2.5), 0, 30.0, 1.0,
+                                    np.ones(6), 1.0)))
+    angles = ref.ee_poses(robot, q)[[2, 5]]
+    assert turned - plain == pytest.approx(2.5 * sum((angles[k] - wanted[k]) ** 2 for k in wanted), rel=1e-10)
