@@ -357,6 +357,8 @@ class OptimalResult:
                     f"clearance {self.min_clearance:.3f} m"
                     + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s")
                     + "".join(f"; {use.describe()}" for use in self.limits))
+        if self.plan is not None and not self.binding:  # IPOPT converged; the status says what the verification found
+            return f"{self.status} after {self.iterations} iterations in {self.solve_seconds:.2f} s"
         worst = "; ".join(f"{v.name} by {v.worst:.3g} at {v.where}" for v in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
 

@@ -563,3 +563,13 @@ def test_the_objective_options_are_the_quantities_they_name():
                                     np.ones(6), 1.0)))
     angles = ref.ee_poses(robot, q)[[2, 5]]
     assert turned - plain == pytest.approx(2.5 * sum((angles[k] - wanted[k]) ** 2 for k in wanted), rel=1e-10)
+
+
+def test_a_verification_failure_is_described_by_its_status_not_by_binding_rows():
+    """IPOPT converged, so no row is violated: the status says what the verified plan did."""
+    from rlplan.optimal import OptimalResult
+
+    nodes = np.zeros((2, 6))
+    result = OptimalResult(False, "Solve_Succeeded, but the re-planned path is singular", object(), np.zeros(2), nodes, nodes,
+                           nodes, "phi1", 1.0, float("nan"), 168, 12.5, 0.1, 0.0, (), 1, "C")
+    assert result.describe() == "Solve_Succeeded, but the re-planned path is singular after 168 iterations in 12.50 s"
