@@ -435,9 +435,12 @@ def parser() -> argparse.ArgumentParser:
                    help="weight of ∫ |φ⃛|² dt beside the objective (default 100, in the torque energy's units)")
     p.add_argument("--orientation", action="append", default=[], metavar="ARM=ANGLE",
                    help="a hand's angle (rad) wanted at capture, as a cost (ARM: 1 for ee1); repeatable")
+    p.add_argument("--orientation-weight", type=float, default=1.0,
+                   help="weight of --orientation per rad² against the objective scaled to the warm start's (default 1; "
+                        "on III-C the capture pose has little freedom, and 1 moves it hardly at all)")
     p.add_argument("--capture-angular-velocity", action="append", default=[], metavar="ARM",
                    help="this hand (1 for ee1) ends turning at the object's spin rate, exactly; repeatable, "
-                        "as far as the robot's redundancy allows")
+                        "as far as the robot's redundancy allows (one hand on the paper's robot)")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
     p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")

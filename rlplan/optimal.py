@@ -67,7 +67,8 @@ spin rate (as the grapple frames do).
   joint-level path, corrected by quintics that take up the integration error, so the grapple
   points and their velocity are met exactly. The orientations follow the path through the
   null-space term (ξ̇ = the path's twist); the angle of a hand of ``capture_angular_velocity``
-  is prescribed too, corrected so that its rate ends at the spin rate exactly.
+  is prescribed too, corrected so that its rate ends at the spin rate exactly. On the paper's
+  robot that leaves no null space: the reaction row then fixes the other hand's angle.
 
 That plan is integrated with error control and is reactionless to rounding. Every margin is
 measured again on its fine grid.
@@ -166,7 +167,10 @@ class OptimalOptions:
     det J_gk keeps its start sign with |det J_gk| >= J_margin_path along the whole path (None:
     not imposed); clearance : m between links and the object and the base (the last
     ``tip_exclusion`` m of each end-effector link are exempt from the object: it grasps it);
-    objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt); jerk_weight : (N m s^2)^2
+    objective : "energy" (∫ τᵀτ dt) or "kinetic" (∫ φ̇ᵀ H_m φ̇ dt, the issue's integral: twice
+    the links' kinetic energy were the base held, not the free-floating system's, whose base
+    moves; divided like the energy by the warm start's torque energy, so ``orientation_weight``
+    weighs against that quotient); jerk_weight : (N m s^3)^2
     per rad^2, the weight of ∫ |φ⃛|² dt beside the objective, which keeps the torque history
     smooth (in the torque energy's units: against the kinetic objective the default is weak, and
     on III-C that optimum met the PD target with 1e5, not with 100); pd_base_rate : rad/s, the
@@ -233,14 +237,18 @@ class OptimalOptions:
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
         for arm, angle in self.orientation.items():
-            if not (isinstance(arm, int) and _is_number(angle)):
+            if not (_is_arm_index(arm) and _is_number(angle)):
                 raise ScenarioError(f"optimal.orientation.{arm}", f"must map an arm index to an angle (rad), got {angle!r}")
         arms = self.capture_angular_velocity
-        if not (isinstance(arms, (tuple, list)) and all(isinstance(a, int) and not isinstance(a, bool) for a in arms)):
+        if not (isinstance(arms, (tuple, list)) and all(_is_arm_index(a) for a in arms)):
             raise ScenarioError("optimal.capture_angular_velocity", f"must be a tuple of arm indices, got {arms!r}")
         if len(set(arms)) != len(arms):
             raise ScenarioError("optimal.capture_angular_velocity", f"lists an arm twice: {arms!r}")
         object.__setattr__(self, "capture_angular_velocity", tuple(sorted(arms)))
+
+
+def _is_arm_index(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
 def _is_number(value) -> bool:
@@ -308,9 +316,9 @@ class OptimalResult:
     plan : the verified plan (re-planned on the fine grid), None on failure; node_times (N+1,);
     phi, phi_dot, phi_ddot : (N+1, n) joint angles, rates and accelerations at the nodes;
     dependent : the joint taken from H̃_bm; energy : of the verified plan (N^2 m^2 s); cost : the
-    NLP's energy integral, relative to the warm start's (its objective less the jerk and
-    orientation terms); IPOPT's status, iterations, times and final constraint violation;
-    binding : the violated constraint groups when it failed; margins measured on the verified
+    NLP's objective integral (energy or kinetic) over the warm start's torque energy (its
+    objective less the jerk and orientation terms); IPOPT's status, iterations, times and final
+    constraint violation; binding : the violated constraint groups when it failed; margins measured on the verified
     plan; pd_max_omega_base : the verified plan simulated under PD; limits : the shares of the
     joints' rate and torque limits it uses (success requires none above 1).
     """
@@ -861,7 +869,7 @@ def _parameters(scenario: Scenario, options: OptimalOptions, dependent: int, h: 
         if not 0 <= arm < k:
             raise ScenarioError(f"optimal.orientation.{arm}", f"is not an arm index (0 to {k - 1})")
         wanted[arm], weight[arm] = angle, options.orientation_weight
-    mask_t = mask_of("task", structure, _independent(structure, options.capture_angular_velocity), "optimal")
+    mask_t = _task_mask(structure, options.capture_angular_velocity)
     values = {
         "p": p, "theta_b": [q0[2]], "com": com, "h": [h], "select": np.eye(n)[dependent] / abs(Htilde0[dependent]),
         "center": obj.center, "keep_out": [obj.radius + options.clearance], "radius": [obj.radius], "tip": [options.tip_exclusion],
@@ -932,10 +940,29 @@ def _backed_off(P: np.ndarray, structure, contacts) -> np.ndarray:
     return P
 
 
+def check_turning(structure: tuple[int, ...], angular: tuple[int, ...]) -> None:
+    """ScenarioError unless the hands ``angular`` (``capture_angular_velocity``) are arms of
+    ``structure`` that a reactionless plan can all turn at capture: beside every hand's
+    translations it prescribes n - 1 - 2k more task rates (one reaction row)."""
+    if any(not 0 <= arm < len(structure) for arm in angular):
+        raise ScenarioError("optimal.capture_angular_velocity", f"{angular} are not all arm indices (0 to {len(structure) - 1})")
+    free = max_independent("task", structure) - len(TRANSLATIONS) * len(structure)
+    if len(angular) > free:
+        raise ScenarioError("optimal.capture_angular_velocity",
+                            f"{len(angular)} hands cannot all turn with the object: beside the hands' translations a "
+                            f"reactionless plan of {sum(structure)} joints prescribes {free} more task rate(s)")
+
+
 def _independent(structure, angular: tuple[int, ...] = ()) -> tuple[str, ...]:
     """The closing task-level segment's independent coordinates: every hand's translations, and
     the angles of the hands in ``angular`` (``capture_angular_velocity``)."""
-    return tuple(f"ee{a + 1}.{c}" for a in range(len(structure)) for c in TRANSLATIONS) + tuple(f"ee{a + 1}.theta" for a in angular)
+    translations = tuple(f"ee{a + 1}.{c}" for a in range(len(structure)) for c in TRANSLATIONS)
+    return translations + tuple(f"ee{a + 1}.theta" for a in angular)
+
+
+def _task_mask(structure, angular: tuple[int, ...]) -> np.ndarray:
+    """1 at the closing segment's independent task coordinates (``_independent``), 0 elsewhere."""
+    return mask_of("task", structure, _independent(structure, angular), "optimal")
 
 
 def cold_start(scenario: Scenario, times: np.ndarray) -> np.ndarray:
@@ -1015,18 +1042,14 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
         raise ScenarioError("optimal.final", f"must be a whole number of intervals ({h:g} s each) shorter than the duration "
                                              f"({T:g} s), got {options.final!r}")
     angular = options.capture_angular_velocity
-    if any(not 0 <= arm < len(structure) for arm in angular):
-        raise ScenarioError("optimal.capture_angular_velocity", f"{angular} are not all arm indices (0 to {len(structure) - 1})")
-    free = max_independent("task", structure) - len(TRANSLATIONS) * len(structure)
-    if len(angular) > free:
-        raise ScenarioError("optimal.capture_angular_velocity",
-                            f"{len(angular)} hands cannot all turn with the object: beside the hands' translations a "
-                            f"reactionless plan of {n} joints prescribes {free} more task rate(s)")
+    check_turning(structure, angular)
     # the dependent joint: where |Htilde_bm| is largest at the start, so its entry stays far from zero
     Htilde0 = np.asarray(symbolic["reaction_rows"](q0, p)[0]).ravel()
     dependent = int(np.argmax(np.abs(Htilde0)))
-    mask_t = mask_of("task", structure, _independent(structure, angular), "optimal")
-    S_bh0 = float(symbolic["singularity"](q0, mask_t, np.zeros(n), p)[1])
+    S_bh0 = float(symbolic["singularity"](q0, _task_mask(structure, angular), np.zeros(n), p)[1])
+    if not S_bh0 > 1e-9:  # the closing segment's margin is relative to it
+        raise ScenarioError("optimal.capture_angular_velocity" if angular else "q0",
+                            f"the closing task-level segment's dependent coordinates are singular at the start (S = {S_bh0:.3g})")
     if isinstance(warm_start, OptimalResult):
         warm_start = warm_start.optimum
     from_optimum = isinstance(warm_start, Optimum)
@@ -1366,9 +1389,28 @@ def strategy_plan(name: str, scenario: Scenario, backend: Backend) -> Plan:
                          scenario_hash=strategy.hash)
 
 
+#: the OptimalOptions fields ``rlplan optimize`` sets, by flag: a bad value names the flag
+FLAGS = {"optimal.max_time": "--max-time", "optimal.objective": "--objective", "optimal.jerk_weight": "--jerk-weight",
+         "optimal.orientation": "--orientation", "optimal.orientation_weight": "--orientation-weight",
+         "optimal.capture_angular_velocity": "--capture-angular-velocity", "optimal.intervals": "--intervals",
+         "optimal.mu_init": "--mu-init"}
+
+
+@contextlib.contextmanager
+def _flags_named():
+    """Re-raise an OptimalOptions field's ScenarioError under the command-line flag that set it."""
+    try:
+        yield
+    except ScenarioError as exc:
+        flag = next((FLAGS[f] for f in FLAGS if exc.field == f or exc.field.startswith(f + ".")), None)
+        if flag is None:
+            raise
+        raise ScenarioError(flag, exc.reason) from None
+
+
 def _arm_index(text: str, arms: int, flag: str) -> int:
     """The index of arm number ``text`` (1 for ee1)."""
-    if not (text.strip().isdigit() and 1 <= int(text) <= arms):
+    if not (text.strip().isdecimal() and text.strip().isascii() and 1 <= int(text) <= arms):
         raise ScenarioError(flag, f"arms are numbered 1 to {arms} (1 for ee1), got {text!r}")
     return int(text) - 1
 
@@ -1384,7 +1426,7 @@ def _arm_angles(values: list[str], arms: int, flag: str) -> dict[int, float]:
         except ValueError:
             raise ScenarioError(flag, f"must be ARM=ANGLE with the angle in rad, got {value!r}") from None
         if index in out or not math.isfinite(radians):
-            raise ScenarioError(flag, f"gives arm {arm} twice" if index in out else f"needs a finite angle, got {value!r}")
+            raise ScenarioError(flag, f"gives arm {index + 1} twice" if index in out else f"needs a finite angle, got {value!r}")
         out[index] = radians
     return out
 
@@ -1395,16 +1437,21 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
 
     from .results import plan_metadata, save_plan
 
-    backend = make_backend(scenario.robot.structure, args)
+    # every option is checked before a backend is loaded or a strategy planned
     arms = len(scenario.robot.structure)
-    choices = {"max_time": args.max_time, "objective": args.objective,
-               "orientation": _arm_angles(args.orientation, arms, "--orientation"),
-               "capture_angular_velocity": tuple(_arm_index(str(a), arms, "--capture-angular-velocity")
-                                                 for a in args.capture_angular_velocity),
-               **({} if args.jerk_weight is None else {"jerk_weight": args.jerk_weight})}
+    turning = [_arm_index(a, arms, "--capture-angular-velocity") for a in args.capture_angular_velocity]
+    if len(set(turning)) != len(turning):
+        raise ScenarioError("--capture-angular-velocity", f"gives an arm twice: {', '.join(args.capture_angular_velocity)}")
+    with _flags_named():
+        options = OptimalOptions(max_time=args.max_time, mu_init=args.mu_init, objective=args.objective,
+                                 orientation=_arm_angles(args.orientation, arms, "--orientation"),
+                                 orientation_weight=args.orientation_weight, capture_angular_velocity=tuple(turning),
+                                 **({"intervals": args.intervals} if args.intervals else {}),
+                                 **({} if args.jerk_weight is None else {"jerk_weight": args.jerk_weight}))
+        check_turning(scenario.robot.structure, options.capture_angular_velocity)
     if args.warm_start in ("none", "A", "B", "C"):
+        backend = make_backend(scenario.robot.structure, args)
         warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-        options = OptimalOptions(mu_init=args.mu_init, **choices, **({"intervals": args.intervals} if args.intervals else {}))
     else:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():
@@ -1412,15 +1459,21 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         warm = Optimum.from_dict(plan_metadata(source).get("optimal", {}).get("nodes", {}), f"--warm-start {source}")
         if args.intervals and args.intervals != warm.intervals:
             raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
-        options = OptimalOptions(intervals=warm.intervals, **choices)
-    result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
+        options = replace(options, intervals=warm.intervals)
+        backend = make_backend(scenario.robot.structure, args)
+    with _flags_named():
+        result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")
     out = Path(args.out) if args.out else Path("results") / f"{scenario.label.replace(':', '_')}-optimal.npz"
     save_plan(result.plan, out, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
-        "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict()}})
+        "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
+        "options": {"objective": options.objective, "jerk_weight": options.jerk_weight,
+                    "orientation": {str(arm + 1): angle for arm, angle in options.orientation.items()},
+                    "orientation_weight": options.orientation_weight,
+                    "capture_angular_velocity": [arm + 1 for arm in options.capture_angular_velocity]}}})
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out}")
     return 0

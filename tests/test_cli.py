@@ -415,32 +415,51 @@ def test_optimize_help(env):
         assert option in result.stdout
 
 
-def test_optimize_passes_the_objective_and_capture_options_on(capsys, monkeypatch, work):
-    """Arms are numbered from 1 on the command line (ee1) and from 0 in OptimalOptions; the
-    solve itself is stubbed: what is checked is what reaches it."""
+def test_optimize_passes_the_objective_and_capture_options_on_and_records_them(capsys, monkeypatch, work, paper_backend):
+    """Arms are numbered from 1 on the command line (ee1) and from 0 in OptimalOptions. The
+    solve itself is stubbed (it returns strategy C's plan as its "optimum"): what is checked is
+    what reaches it, and that the written file records the options."""
     from rlplan import optimal
 
     seen = []
 
     def stub(scenario, backend, options, warm_start=None, warm_label="none", progress=None):
         seen.append(options)
-        raise optimal.ScenarioError("stub", "stopped before solving")
+        nodes = np.zeros((options.intervals + 1, 6))
+        return optimal.OptimalResult(True, "stubbed", warm_start, np.zeros(options.intervals + 1), nodes, nodes, nodes, "phi1",
+                                     1.0, 0.5, 3, 0.1, 0.1, 0.0, (), options.intervals, warm_label)
 
     monkeypatch.setattr(optimal, "optimize", stub)
-    result = run_main(capsys, "optimize", "paper:III-C", "--warm-start", "none", "--objective", "kinetic", "--jerk-weight", "1e5",
-                      "--orientation", "2=1.5", "--capture-angular-velocity", "2", "--out", work / "stub.npz")
-    assert result.returncode == 2 and "stopped before solving" in result.stderr
+    out = work / "stub.npz"
+    result = run_main(capsys, "optimize", "paper:III-C", "--warm-start", "C", "--objective", "kinetic", "--jerk-weight", "1e5",
+                      "--orientation", "2=1.5", "--orientation-weight", "10", "--capture-angular-velocity", "2", "--out", out)
+    assert_ok(result)
     (options,) = seen
-    assert (options.objective, options.jerk_weight, options.orientation, options.capture_angular_velocity) == \
-        ("kinetic", 1e5, {1: 1.5}, (1,))
+    assert (options.objective, options.jerk_weight, options.orientation, options.orientation_weight,
+            options.capture_angular_velocity) == ("kinetic", 1e5, {1: 1.5}, 10.0, (1,))
+    recorded = plan_metadata(out)["optimal"]["options"]
+    assert recorded == {"objective": "kinetic", "jerk_weight": 1e5, "orientation": {"2": 1.5}, "orientation_weight": 10.0,
+                        "capture_angular_velocity": [2]}
 
 
-@pytest.mark.parametrize("flag, value, reason", [("--orientation", "3=0.1", "numbered 1 to 2"), ("--orientation", "1=up", "in rad"),
-                                                 ("--orientation", "0=0.1", "numbered 1 to 2"),
-                                                 ("--capture-angular-velocity", "ee1", "numbered 1 to 2")])
-def test_optimize_refuses_a_bad_arm_option_naming_the_flag(capsys, flag, value, reason):
-    result = run_main(capsys, "optimize", "paper:III-C", "--warm-start", "none", flag, value)
-    assert result.returncode == 2 and flag in result.stderr and reason in result.stderr, result.stderr
+TWICE = ("--capture-angular-velocity", "2", "--capture-angular-velocity", "2")
+BOTH = ("--capture-angular-velocity", "1", "--capture-angular-velocity", "2")
+
+
+@pytest.mark.parametrize("flags, reason", [
+    (("--orientation", "3=0.1"), "numbered 1 to 2"), (("--orientation", "1=up"), "in rad"),
+    (("--orientation", "0=0.1"), "numbered 1 to 2"), (("--orientation", "1=0.1", "--orientation", "1=0.2"), "arm 1 twice"),
+    (("--capture-angular-velocity", "ee1"), "numbered 1 to 2"), (("--capture-angular-velocity", "\u00b2"), "numbered 1 to 2"),
+    (TWICE, "an arm twice"), (BOTH, "cannot all turn"),
+    (("--jerk-weight", "-1"), "non-negative"), (("--objective", "kinetic", "--max-time", "-1"), "non-negative")])
+def test_optimize_refuses_a_bad_option_naming_the_flag(capsys, monkeypatch, flags, reason):
+    """Before any plan is made: the strategy planner is not reached."""
+    from rlplan import optimal
+
+    monkeypatch.setattr(optimal, "strategy_plan", lambda *a: pytest.fail("a strategy was planned before the checks"))
+    result = run_main(capsys, "optimize", "paper:III-C", *flags)
+    flag = flags[-2]
+    assert result.returncode == 2 and f"rlplan: {flag}: " in result.stderr and reason in result.stderr, result.stderr
 
 
 def test_optimize_runs_and_a_failed_solve_exits_4_naming_the_binding_constraints(env, work):

@@ -16,9 +16,11 @@ from rlplan.scenario import load_scenario
 
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
-                                 {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"}, {"mu_strategy": "probing"},
+                                 {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"},
+                                 {"mu_strategy": "probing"},
                                  {"mu_init": 0.0}, {"mu_init": "0.01"}, {"capture_angular_velocity": (1, 1)},
-                                 {"capture_angular_velocity": "1"}, {"capture_angular_velocity": (True,)}])
+                                 {"capture_angular_velocity": "1"}, {"capture_angular_velocity": (True,)},
+                                 {"capture_angular_velocity": (-1,)}, {"orientation": {True: 0.5}}, {"orientation": {-1: 0.5}}])
 def test_invalid_options_name_the_field(bad):
     with pytest.raises(ScenarioError) as info:
         OptimalOptions(**bad)
@@ -482,10 +484,17 @@ def test_a_hand_turns_with_the_object_at_capture_when_asked(iii_c_optimum, paper
     scenario, _, base = iii_c_optimum
     spin, hand = scenario.object.spin_rate, 3 * 1 + 2  # ee2.theta
     assert abs(base.plan.xdot_h[-1, hand] - spin) > 1e-3
-    result = optimize(scenario, paper_backend, OptimalOptions(capture_angular_velocity=(1,)), warm_start=base, warm_label="optimum")
+    result = optimize(scenario, paper_backend, OptimalOptions(capture_angular_velocity=(1,)), warm_start=base,
+                      warm_label="optimum")
     assert result.success, result.describe()
     plan = result.plan
     assert plan.xdot_h[-1, hand] == pytest.approx(spin, abs=1e-9)
+    # only its rate is corrected: the angle is the path's own, the NLP's final node's (arm 2's
+    # joints are independent here, on splines through the nodes: measured 1e-14 apart)
+    import reference_model as ref
+
+    q_T = np.concatenate([[0.0, 0.0, scenario.q0[2]], result.phi[-1]])
+    assert plan.x_h[-1, hand] == pytest.approx(ref.ee_poses(scenario.robot, q_T)[hand], abs=1e-9)
     obj = scenario.object
     for arm in range(2):
         np.testing.assert_allclose(plan.x_h[-1, 3 * arm : 3 * arm + 2], obj.grapple[arm], atol=1e-8)
