@@ -1449,10 +1449,8 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
                                  **({"intervals": args.intervals} if args.intervals else {}),
                                  **({} if args.jerk_weight is None else {"jerk_weight": args.jerk_weight}))
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
-    if args.warm_start in ("none", "A", "B", "C"):
-        backend = make_backend(scenario.robot.structure, args)
-        warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-    else:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
+    strategy = args.warm_start in ("none", "A", "B", "C")
+    if not strategy:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():
             raise ScenarioError("--warm-start", f"must be none, A, B, C or an optimal plan file; {source} is not a file")
@@ -1460,7 +1458,9 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         if args.intervals and args.intervals != warm.intervals:
             raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
         options = replace(options, intervals=warm.intervals)
-        backend = make_backend(scenario.robot.structure, args)
+    backend = make_backend(scenario.robot.structure, args)
+    if strategy:
+        warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
     with _flags_named():
         result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:

@@ -440,6 +440,15 @@ def test_optimize_passes_the_objective_and_capture_options_on_and_records_them(c
     recorded = plan_metadata(out)["optimal"]["options"]
     assert recorded == {"objective": "kinetic", "jerk_weight": 1e5, "orientation": {"2": 1.5}, "orientation_weight": 10.0,
                         "capture_angular_velocity": [2]}
+    # that file starts a neighbouring case: its nodes and interval count, the options given again
+    warm, plan = [], load_plan(out)
+    monkeypatch.setattr(optimal, "optimize", lambda s, b, options, warm_start=None, **k: warm.append((options, warm_start)) or
+                        stub(s, b, options, warm_start=plan, **k))
+    assert_ok(run_main(capsys, "optimize", "paper:III-C", "--warm-start", out, "--capture-angular-velocity", "2",
+                       "--out", work / "next.npz"))
+    ((options, start),) = warm
+    assert isinstance(start, optimal.Optimum) and start.intervals == options.intervals == 12 and start.energy == 0.5
+    assert options.capture_angular_velocity == (1,) and options.objective == "energy"
 
 
 TWICE = ("--capture-angular-velocity", "2", "--capture-angular-velocity", "2")
