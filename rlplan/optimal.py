@@ -583,7 +583,7 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     pose = symbolic["ee_pose"](q, P["p"])
     twist = ca.horzcat(*symbolic["jacobians"](q, P["p"])[:2]) @ qdot
     rows = [kin.TASK_DIM * arm + j for arm in range(k) for j in range(len(TRANSLATIONS))]
-    turning = [kin.TASK_DIM * arm + kin.TASK_NAMES.index("theta") for arm in range(k)]
+    turning = _angle_rows(range(k))
     orientation = ca.sum1(P["theta_weight"] * (pose[turning] - P["theta_wanted"]) ** 2)
     capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
                           [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation,
@@ -951,6 +951,11 @@ def check_turning(structure: tuple[int, ...], angular: tuple[int, ...]) -> None:
         raise ScenarioError("optimal.capture_angular_velocity",
                             f"{len(angular)} hands cannot all turn with the object: beside the hands' translations a "
                             f"reactionless plan of {sum(structure)} joints prescribes {free} more task rate(s)")
+
+
+def _angle_rows(arms) -> list[int]:
+    """The rows of the hands' angles among the task coordinates (x, y, θ per arm)."""
+    return [kin.TASK_DIM * arm + kin.TASK_NAMES.index("theta") for arm in arms]
 
 
 def _independent(structure, angular: tuple[int, ...] = ()) -> tuple[str, ...]:
@@ -1358,7 +1363,7 @@ def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: in
     rate = np.gradient(twist, t_w, axis=0, edge_order=2)
     obj = scenario.object
     arms = range(len(structure))
-    turning = [kin.TASK_DIM * arm + kin.TASK_NAMES.index("theta") for arm in angular]
+    turning = _angle_rows(angular)
     rows = [kin.TASK_DIM * arm + j for arm in arms for j in range(len(TRANSLATIONS))] + turning
     target = np.array([obj.grapple[arm][j] for arm in arms for j in range(len(TRANSLATIONS))] + [pose[-1, r] for r in turning])
     target_v = np.array([obj.grapple_velocity(arm)[j] for arm in arms for j in range(len(TRANSLATIONS))]
