@@ -33,7 +33,7 @@ from .optimal import _interrupts_recorded, _is_number, check_integer, check_non_
 from .plan import Plan, norms
 from .profiles import Quintic
 from .scenario import SpatialScenario
-from .solver import ipopt
+from .solver import ipopt, iterations
 from .tumbling import Tumbling, rotation, tumble
 
 #: the hand's last stretch (m) that may approach the object: it grasps it
@@ -496,7 +496,7 @@ def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float,
 def _stage(objective: str, stats: dict, seconds: float) -> dict:
     """One solve's record in ``CaptureResult.stages``."""
     return {"objective": objective, "status": str(stats.get("return_status", "unknown")), "success": bool(stats.get("success", False)),
-            "iterations": int(stats.get("iter_count", 0)), "seconds": seconds}
+            "iterations": iterations(stats), "seconds": seconds}
 
 
 def stages_status(stages: list[dict]) -> str:

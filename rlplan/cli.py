@@ -421,26 +421,29 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_simulate)
     p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
     p.add_argument("--out", help="plan file (.npz); default results/<case>-optimal.npz")
-    p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default 12)")
+    # every option's default is the scenario's [optimal] table's, and that table's OptimalOptions'
+    p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default: the scenario's, or 12)")
     p.add_argument("--warm-start", default="C", metavar="{none,A,B,C,FILE}",
                    help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
-    p.add_argument("--max-time", type=float, default=60.0, help="IPOPT wall-time limit (s)")
-    p.add_argument("--mu-init", type=float, default=0.1,
+    p.add_argument("--max-time", type=float, default=None, help="IPOPT wall-time limit (s; default 60)")
+    p.add_argument("--mu-init", type=float, default=None,
                    help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; measured before the "
                         "current barrier settings, 0.01 took about half the iterations on III-C, but in one "
                         "neighbouring case found a worse optimum)")
-    p.add_argument("--objective", choices=("energy", "kinetic"), default="energy",
+    p.add_argument("--objective", choices=("energy", "kinetic"), default=None,
                    help="what to minimise: ∫ τᵀτ dt (default) or ∫ φ̇ᵀ H_m φ̇ dt")
     p.add_argument("--jerk-weight", type=float, default=None,
                    help="weight of ∫ |φ⃛|² dt beside the objective (default 100, in the torque energy's units)")
     p.add_argument("--orientation", action="append", default=[], metavar="ARM=ANGLE",
-                   help="a hand's angle (rad) wanted at capture, as a cost (ARM: 1 for ee1); repeatable")
-    p.add_argument("--orientation-weight", type=float, default=1.0,
+                   help="a hand's angle (rad) wanted at capture, as a cost (ARM: 1 for ee1); repeatable; "
+                        "replaces the scenario's [optimal] orientation")
+    p.add_argument("--orientation-weight", type=float, default=None,
                    help="weight of --orientation per rad² against the objective scaled to the warm start's (default 1; "
                         "on III-C the capture pose has little freedom, and 1 moves it hardly at all)")
     p.add_argument("--capture-angular-velocity", action="append", default=[], metavar="ARM",
                    help="this hand (1 for ee1) ends turning at the object's spin rate, exactly; repeatable, "
-                        "as far as the robot's redundancy allows (one hand on the paper's robot)")
+                        "as far as the robot's redundancy allows (one hand on the paper's robot); replaces the "
+                        "scenario's [optimal] capture_angular_velocity")
     p.set_defaults(run=cmd_optimize)
     p = sub.add_parser("capture", parents=[common], help="capture a tumbling object with a spatial robot: plan, simulate, plot")
     p.add_argument("scenario", nargs="?", default="spatial", help="a spatial scenario file or builtin name (default: spatial)")

@@ -105,8 +105,8 @@ from .plan import Plan
 from .planner import SegmentSpec, plan_segments
 from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
-from .scenario import Scenario
-from .solver import derivative_threads, ipopt
+from .scenario import Scenario, arm_number, optimal_table
+from .solver import derivative_threads, ipopt, iterations
 
 log = logging.getLogger("rlplan")
 
@@ -1017,9 +1017,10 @@ def warm_knots(plan: Plan, times: np.ndarray) -> np.ndarray:
                      for values in (plan.q, plan.qdot, plan.qddot)], axis=1)
 
 
-def optimize(scenario: Scenario, backend: Backend | None = None, options: OptimalOptions = OptimalOptions(),
+def optimize(scenario: Scenario, backend: Backend | None = None, options: OptimalOptions | None = None,
              warm_start: Plan | OptimalResult | Optimum | None = None, warm_label: str = "none", progress=None) -> OptimalResult:
-    """Minimum-energy reactionless capture for ``scenario`` (its start, object and capture time).
+    """Minimum-energy reactionless capture for ``scenario`` (its start, object and capture time),
+    with ``options`` or, when None, the scenario's own (its ``[optimal]`` table).
 
     ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C) to seed the solver;
     or the OptimalResult (or its ``optimum``) of a neighbouring case (same robot shape and
@@ -1030,6 +1031,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     IPOPT returns.
     """
     setup_started = time.perf_counter()
+    if options is None:
+        options = scenario.optimal if scenario.optimal is not None else OptimalOptions()
     if scenario.object is None:
         raise ScenarioError("object", "the optimal planner captures an object: the scenario has none")
     structure = scenario.robot.structure
@@ -1125,9 +1128,9 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             jumps = True  # the loop rings at the nodes: bound the estimate's jumps there too (``PD_JUMP``)
         else:
             break
-    iterations = sum(r.iterations for r in rounds)
+    iteration_count = sum(r.iterations for r in rounds)
     if progress is not None:
-        progress(iterations)
+        progress(iteration_count)
     # the answer: the last clear plan within the limits that meets the PD target, else the clear
     # one within the limits nearest to it, else the last clear one, else the last verified (if
     # colliding) plan; a refinement that fails leaves it standing
@@ -1155,7 +1158,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     rates = [np.asarray(v).T for v in t.rate.map(N + 1)(Y[:, :n].T, Y[:, n:].T, A.T, chosen.P)]
     energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - final_intervals)[4]).sum())
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
-                  cost=energy, iterations=iterations, solve_seconds=sum(r.seconds for r in rounds),
+                  cost=energy, iterations=iteration_count, solve_seconds=sum(r.seconds for r in rounds),
                   setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
                   refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times, chosen.P))
     if not chosen.success:
@@ -1224,7 +1227,7 @@ def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack
     stats = solver.stats()
     return _Round(nlp, P, np.asarray(solution["x"]).ravel(), np.asarray(solution["g"]).ravel(), lbg, ubg,
                   float(solution["f"]), str(stats.get("return_status", "unknown")), bool(stats.get("success", False)),
-                  int(stats.get("iter_count", 0)), seconds)
+                  iterations(stats), seconds)
 
 
 def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1413,19 +1416,12 @@ def _flags_named():
         raise ScenarioError(flag, exc.reason) from None
 
 
-def _arm_index(text: str, arms: int, flag: str) -> int:
-    """The index of arm number ``text`` (1 for ee1)."""
-    if not (text.strip().isdecimal() and text.strip().isascii() and 1 <= int(text) <= arms):
-        raise ScenarioError(flag, f"arms are numbered 1 to {arms} (1 for ee1), got {text!r}")
-    return int(text) - 1
-
-
 def _arm_angles(values: list[str], arms: int, flag: str) -> dict[int, float]:
     """{arm index: angle (rad)} from ARM=ANGLE strings."""
     out = {}
     for value in values:
         arm, _, angle = value.partition("=")
-        index = _arm_index(arm, arms, flag)
+        index = arm_number(arm, arms, flag)
         try:
             radians = float(angle)
         except ValueError:
@@ -1442,17 +1438,20 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
 
     from .results import plan_metadata, save_plan
 
-    # every option is checked before a backend is loaded or a strategy planned
+    # every option is checked before a backend is loaded or a strategy planned; a flag given
+    # replaces the scenario's [optimal] value
     arms = len(scenario.robot.structure)
-    turning = [_arm_index(a, arms, "--capture-angular-velocity") for a in args.capture_angular_velocity]
-    if len(set(turning)) != len(turning):
-        raise ScenarioError("--capture-angular-velocity", f"gives an arm twice: {', '.join(args.capture_angular_velocity)}")
+    given = {name: getattr(args, name) for name in ("max_time", "mu_init", "objective", "orientation_weight", "intervals", "jerk_weight")
+             if getattr(args, name) is not None}
+    if args.capture_angular_velocity:
+        turning = [arm_number(a, arms, "--capture-angular-velocity") for a in args.capture_angular_velocity]
+        if len(set(turning)) != len(turning):
+            raise ScenarioError("--capture-angular-velocity", f"gives an arm twice: {', '.join(args.capture_angular_velocity)}")
+        given["capture_angular_velocity"] = tuple(turning)
+    if args.orientation:
+        given["orientation"] = _arm_angles(args.orientation, arms, "--orientation")
     with _flags_named():
-        options = OptimalOptions(max_time=args.max_time, mu_init=args.mu_init, objective=args.objective,
-                                 orientation=_arm_angles(args.orientation, arms, "--orientation"),
-                                 orientation_weight=args.orientation_weight, capture_angular_velocity=tuple(turning),
-                                 **({"intervals": args.intervals} if args.intervals else {}),
-                                 **({} if args.jerk_weight is None else {"jerk_weight": args.jerk_weight}))
+        options = replace(scenario.optimal, **given)
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
     strategy = args.warm_start in ("none", "A", "B", "C")
     if not strategy:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
@@ -1475,10 +1474,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
         "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
-        "options": {"objective": options.objective, "jerk_weight": options.jerk_weight,
-                    "orientation": {str(arm + 1): angle for arm, angle in options.orientation.items()},
-                    "orientation_weight": options.orientation_weight,
-                    "capture_angular_velocity": [arm + 1 for arm in options.capture_angular_velocity]}}})
+        "options": optimal_table(options)}})
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out}")
     return 0

@@ -17,6 +17,7 @@ import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 from importlib import resources
 from pathlib import Path
 
@@ -39,7 +40,7 @@ ROBOT_KINDS = ("planar", "spatial")
 SPATIAL_NOT_PLANNED = ("a spatial robot's scenario is read with load_spatial_scenario (a tumbling object and a capture "
                        "time, planned by `rlplan capture`); its segments are planned through the Python API "
                        "(rlplan.planner.plan_segments); this reader takes planar scenarios")
-TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "control", "segments", "cases", "case"}
+TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "control", "optimal", "segments", "cases", "case"}
 
 
 # ---------------------------------------------------------------- reading helpers
@@ -158,6 +159,9 @@ class Scenario:
     control: ControlSpec
     resolved: dict = field(repr=False)
     hash: str = ""
+    #: the optimal planner's options from the ``[optimal]`` table (``rlplan.optimal.OptimalOptions``;
+    #: its defaults without one)
+    optimal: Any = None
 
     @property
     def label(self) -> str:
@@ -429,6 +433,66 @@ def _control(table, path="control") -> ControlSpec:
     return ControlSpec(law, kp, kd)
 
 
+#: the ``[optimal]`` table's keys: OptimalOptions' fields but ``verbose`` (a run's choice, not a study's)
+OPTIMAL_NUMBERS = ("final", "S_margin", "J_margin", "J_margin_path", "clearance", "tip_exclusion", "jerk_weight", "pd_base_rate",
+                   "orientation_weight", "mu_init", "max_time", "tolerance")
+OPTIMAL_KEYS = {"intervals", "keep_J_sign", "objective", "mu_strategy", "orientation", "capture_angular_velocity", *OPTIMAL_NUMBERS}
+
+
+def arm_number(value, arms: int, path: str) -> int:
+    """The index of arm number ``value`` (1 for ee1): an integer, or its decimal text."""
+    if isinstance(value, str) and value.strip().isdecimal() and value.strip().isascii():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= arms:
+        raise ScenarioError(path, f"arms are numbered 1 to {arms} (1 for ee1), got {value!r}")
+    return value - 1
+
+
+def optimal_options(table, structure: tuple[int, ...], path: str = "optimal"):
+    """The optimal planner's options (``rlplan.optimal.OptimalOptions``) from an ``[optimal]``
+    table. Its keys are the fields' names; arms are numbered from 1, as ee1 is
+    (``orientation = { 2 = 0.3 }`` in rad, ``capture_angular_velocity = [2]``); TOML has no null,
+    so ``pd_base_rate = false`` imposes no PD bound."""
+    from .optimal import OptimalOptions, check_turning  # that module reads scenarios: imported when used
+
+    t = _check_keys(table, path, OPTIMAL_KEYS)
+    arms, values = len(structure), dict(t)
+    if values.get("pd_base_rate") is False:
+        values["pd_base_rate"] = None
+    elif values.get("pd_base_rate") is True:
+        raise ScenarioError(f"{path}.pd_base_rate", "must be a base rate (rad/s), or false for no PD bound")
+    for key in OPTIMAL_NUMBERS:
+        if values.get(key) is not None:
+            values[key] = _number(values[key], f"{path}.{key}")
+    if "keep_J_sign" in t and not isinstance(t["keep_J_sign"], bool):
+        raise ScenarioError(f"{path}.keep_J_sign", f"must be true or false, got {t['keep_J_sign']!r}")
+    if "orientation" in t:
+        if not isinstance(t["orientation"], Mapping):
+            raise ScenarioError(f"{path}.orientation", "must be a table of arm numbers and angles (rad), e.g. { 2 = 0.3 }")
+        values["orientation"] = {arm_number(arm, arms, f"{path}.orientation.{arm}"): _number(angle, f"{path}.orientation.{arm}")
+                                 for arm, angle in t["orientation"].items()}
+    if "capture_angular_velocity" in t:
+        listed = t["capture_angular_velocity"]
+        if not isinstance(listed, list):
+            raise ScenarioError(f"{path}.capture_angular_velocity", f"must be a list of arm numbers, e.g. [2], got {listed!r}")
+        arms_listed = [arm_number(a, arms, f"{path}.capture_angular_velocity[{i}]") for i, a in enumerate(listed)]
+        if len(set(arms_listed)) != len(arms_listed):
+            raise ScenarioError(f"{path}.capture_angular_velocity", f"lists an arm twice: {listed!r}")
+        values["capture_angular_velocity"] = tuple(arms_listed)
+    options = _wrapped(lambda: OptimalOptions(**values), path)
+    _wrapped(lambda: check_turning(structure, options.capture_angular_velocity), path)
+    return options
+
+
+def optimal_table(options) -> dict:
+    """``options`` as an ``[optimal]`` table (``optimal_options``' inverse): a plan file's record of them."""
+    table = {key: getattr(options, key) for key in sorted(OPTIMAL_KEYS)}
+    table["orientation"] = {str(arm + 1): angle for arm, angle in options.orientation.items()}
+    table["capture_angular_velocity"] = [arm + 1 for arm in options.capture_angular_velocity]
+    table["pd_base_rate"] = False if options.pd_base_rate is None else options.pd_base_rate
+    return {key: value for key, value in table.items() if value is not None}
+
+
 # ---------------------------------------------------------------- documents
 
 def merge(base: dict, over: dict) -> dict:
@@ -552,7 +616,7 @@ def build_scenario(resolved: dict) -> Scenario:
         description=_string(t.get("description", ""), "description"),
         robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
         planner=planner, control=_control(t.get("control", {})),
-        resolved=resolved, hash=scenario_hash(resolved),
+        resolved=resolved, hash=scenario_hash(resolved), optimal=optimal_options(t.get("optimal", {}), robot.structure),
     )
 
 

@@ -103,3 +103,9 @@ def ipopt(name: str, problem: dict, options: dict) -> ca.Function:
     """``casadi.nlpsol(name, "ipopt", problem, options)`` after ``limit_threads``."""
     limit_threads(solver_threads())
     return ca.nlpsol(name, "ipopt", problem, options)
+
+
+def iterations(stats: dict) -> int:
+    """IPOPT's iteration count from a solver's ``stats()``: 0 when it stopped before its first
+    iteration (CasADi then leaves the count unset: 292,523,184 was read after an Invalid_Option)."""
+    return int(stats.get("iter_count", 0)) if "iterations" in stats else 0

@@ -21,7 +21,8 @@ The cases are the cartesian product of the axes times the strategies:
 - "A", "B", "C": the paper's strategies on the case's robot, start and object, with the
   capture targets of the case's spin rate (``strategy_scenario``, which
   ``optimal.strategy_plan`` plans);
-- "optimal": ``optimal.optimize`` with 12 intervals, warm-started from strategy C.
+- "optimal": ``optimal.optimize`` with the case's ``[optimal]`` options (12 intervals by
+  default; an axis may set one, e.g. ``optimal.clearance``), warm-started from strategy C.
 
 With ``chain = "<axis field>"`` the "optimal" cases are solved along that axis in order of its
 values, the other axes held. Each chain's middle case (the lower of two) starts warm from
@@ -88,7 +89,6 @@ STRATEGY_CASES = {"A": "IV-A", "B": "IV-B", "C": "IV-C"}
 #: tables a strategy takes from the case's scenario instead of its paper case
 SHARED_TABLES = ("robot", "start", "object", "planner", "control")
 CAPTURE_TIME = "capture_time"
-OPTIMAL_INTERVALS = 12
 RESULT_COLUMNS = ("strategy", "success", "status", "stop_reason", "stop_time_s", "energy", "min_S", "min_clearance_m",
                   "collision_free", "max_omega_base", "runtime_s", "key")
 RESULTS_NAME, TABLE_NAME, OPTIMA_NAME = "results.csv", "table.csv", "optima"
@@ -441,9 +441,9 @@ def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan |
         strategy = strategy_scenario(case.strategy, scenario, capture)
         plan = _plan(strategy, backend)
         return strategy, plan, plan.status, backend, None
-    from .optimal import OptimalOptions, Optimum, optimize
+    from .optimal import Optimum, optimize
 
-    options = OptimalOptions(intervals=OPTIMAL_INTERVALS)
+    options = scenario.optimal
     try:
         start = None if previous is None else Optimum.from_dict(previous, "the previous case's optimum")
     except ScenarioError:  # a damaged optima file: start as if there were none

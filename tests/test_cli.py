@@ -19,7 +19,7 @@ import pytest
 from rlplan import __version__
 from rlplan.cli import main
 from rlplan.results import load_arrays, load_plan, plan_metadata
-from rlplan.scenario import load_scenario
+from rlplan.scenario import load_scenario, optimal_options
 
 PAPER_TEXT = resources.files("rlplan.data").joinpath("paper.toml").read_text(encoding="utf-8")
 COMMANDS = ("reproduce", "check", "plan", "simulate", "optimize", "figures", "animate", "codegen", "bench", "info")
@@ -438,8 +438,11 @@ def test_optimize_passes_the_objective_and_capture_options_on_and_records_them(c
     assert (options.objective, options.jerk_weight, options.orientation, options.orientation_weight,
             options.capture_angular_velocity) == ("kinetic", 1e5, {1: 1.5}, 10.0, (1,))
     recorded = plan_metadata(out)["optimal"]["options"]
-    assert recorded == {"objective": "kinetic", "jerk_weight": 1e5, "orientation": {"2": 1.5}, "orientation_weight": 10.0,
-                        "capture_angular_velocity": [2]}
+    assert {key: recorded[key] for key in ("objective", "jerk_weight", "orientation", "orientation_weight", "capture_angular_velocity")} \
+        == {"objective": "kinetic", "jerk_weight": 1e5, "orientation": {"2": 1.5}, "orientation_weight": 10.0,
+            "capture_angular_velocity": [2]}
+    # the record is an [optimal] table: read back, it is every option the solve was given
+    assert optimal_options(recorded, (3, 3)) == options and recorded["intervals"] == 12 and recorded["pd_base_rate"] == 1e-5
     # that file starts a neighbouring case: its nodes and interval count, the options given again
     warm, plan = [], load_plan(out)
     monkeypatch.setattr(optimal, "optimize", lambda s, b, options, warm_start=None, **k: warm.append((options, warm_start)) or
@@ -449,6 +452,27 @@ def test_optimize_passes_the_objective_and_capture_options_on_and_records_them(c
     ((options, start),) = warm
     assert isinstance(start, optimal.Optimum) and start.intervals == options.intervals == 12 and start.energy == 0.5
     assert options.capture_angular_velocity == (1,) and options.objective == "energy"
+
+
+def test_optimize_takes_the_scenario_s_optimal_table_and_a_flag_replaces_one_value(capsys, monkeypatch, work):
+    """A study's options in its scenario file: the [optimal] table, with --intervals given too."""
+    from rlplan import optimal
+
+    seen = []
+
+    def stub(scenario, backend, options, **kwargs):
+        seen.append(options)
+        raise optimal.ScenarioError("stub", "solved no further")
+
+    monkeypatch.setattr(optimal, "optimize", stub)
+    path = work / "study.toml"
+    path.write_text(PAPER_TEXT + "\n[optimal]\nintervals = 10\nclearance = 0.08\npd_base_rate = false\n"
+                    "capture_angular_velocity = [2]\n", encoding="utf-8")
+    result = run_main(capsys, "optimize", f"{path}:III-C", "--intervals", "14", "--warm-start", "none", "--out", work / "study.npz")
+    assert result.returncode != 0 and "solved no further" in result.stderr
+    (options,) = seen
+    assert (options.intervals, options.clearance, options.pd_base_rate, options.capture_angular_velocity) == (14, 0.08, None, (1,))
+    assert options.objective == "energy" and options.max_time == 60.0  # neither the table nor a flag: the defaults
 
 
 TWICE = ("--capture-angular-velocity", "2", "--capture-angular-velocity", "2")

@@ -12,7 +12,7 @@ import pytest
 
 from rlplan.errors import ScenarioError
 from rlplan.optimal import OptimalOptions, optimize, plan_energy
-from rlplan.scenario import load_scenario
+from rlplan.scenario import load_scenario, optimal_options, optimal_table
 
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
@@ -25,6 +25,49 @@ def test_invalid_options_name_the_field(bad):
     with pytest.raises(ScenarioError) as info:
         OptimalOptions(**bad)
     assert info.value.field.startswith("optimal.")
+
+
+def test_a_scenario_s_optimal_table_sets_the_options():
+    """The ``[optimal]`` table's keys are OptimalOptions' fields, arms numbered from 1 (ee1) as on
+    the command line; ``pd_base_rate = false`` imposes none. Written back (``optimal_table``, a
+    plan file's record) and read again, the options are the same."""
+    assert load_scenario("paper:III-C").optimal == OptimalOptions()
+    table = ("optimal.intervals=10", "optimal.clearance=0.08", "optimal.pd_base_rate=false", "optimal.objective='kinetic'",
+             "optimal.orientation={1=0.25}", "optimal.capture_angular_velocity=[2]", "optimal.keep_J_sign=true",
+             "optimal.final=24")
+    options = load_scenario("paper:III-C", overrides=table).optimal
+    assert options == OptimalOptions(intervals=10, clearance=0.08, pd_base_rate=None, objective="kinetic", orientation={0: 0.25},
+                                     capture_angular_velocity=(1,), keep_J_sign=True, final=24.0)
+    assert optimal_options(optimal_table(options), (3, 3)) == options
+    assert optimal_table(options)["pd_base_rate"] is False and optimal_table(options)["capture_angular_velocity"] == [2]
+
+
+@pytest.mark.parametrize("override, field", [
+    ("optimal.intervals=2", "optimal.intervals"), ("optimal.margin=0.1", "optimal.margin"),
+    ("optimal.verbose=true", "optimal.verbose"), ("optimal.clearance=-0.1", "optimal.clearance"),
+    ("optimal.clearance='far'", "optimal.clearance"), ("optimal.pd_base_rate=true", "optimal.pd_base_rate"),
+    ("optimal.keep_J_sign=1", "optimal.keep_J_sign"), ("optimal.orientation={3=0.1}", "optimal.orientation.3"),
+    ("optimal.orientation=0.1", "optimal.orientation"), ("optimal.orientation={1='up'}", "optimal.orientation.1"),
+    ("optimal.capture_angular_velocity=[0]", "optimal.capture_angular_velocity[0]"),
+    ("optimal.capture_angular_velocity=[true]", "optimal.capture_angular_velocity[0]"),
+    ("optimal.capture_angular_velocity=2", "optimal.capture_angular_velocity"),
+    ("optimal.capture_angular_velocity=[2, 2]", "optimal.capture_angular_velocity"),
+    # the redundancy allows one turning hand on the paper's robot
+    ("optimal.capture_angular_velocity=[1, 2]", "optimal.capture_angular_velocity"),
+    ("optimal=3", "optimal")])
+def test_a_bad_optimal_table_is_refused_when_the_scenario_is_read(override, field):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper:III-C", overrides=(override,))
+    assert info.value.field == field
+
+
+def test_optimize_without_options_takes_the_scenario_s():
+    """``final`` is checked against the scenario's duration when solving: 7 s is not a whole
+    number of III-C's 10 s intervals, and the error shows the table's value was used."""
+    scenario = load_scenario("paper:III-C", overrides=("optimal.final=7",))
+    with pytest.raises(ScenarioError, match="got 7.0") as info:
+        optimize(scenario)
+    assert info.value.field == "optimal.final"
 
 
 def test_an_infeasible_problem_returns_the_binding_constraints(paper_backend):

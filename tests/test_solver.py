@@ -68,3 +68,19 @@ def test_the_derivative_threads_default_to_the_cores_and_sweep_workers_share_the
         assert derivative_threads() == alone and derivative_threads(2) == each_of_two
     monkeypatch.setenv("RLPLAN_DERIVATIVE_THREADS", "3")
     assert derivative_threads() == 3 and derivative_threads(2) == 3
+
+
+def test_an_ipopt_that_stopped_before_iterating_reports_no_iterations():
+    """CasADi leaves the iteration count unset when IPOPT refuses its options (no HSL MC19
+    here for equilibration scaling): the count read is 0, not whatever that memory held."""
+    import casadi as ca
+
+    from rlplan.solver import ipopt, iterations
+
+    x = ca.SX.sym("x", 2)
+    for extra, expected in (({"nlp_scaling_method": "equilibration-based"}, "Invalid_Option"), ({}, "Solve_Succeeded")):
+        solver = ipopt("tiny", {"x": x, "f": ca.sumsqr(x - 1)}, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", **extra}})
+        solver(x0=[3.0, -2.0])
+        stats = solver.stats()
+        assert stats["return_status"] == expected
+        assert iterations(stats) == (0 if extra else stats["iter_count"]) and (extra or iterations(stats) >= 1)

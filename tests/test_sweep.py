@@ -435,6 +435,26 @@ def test_an_optimum_of_another_shape_starts_the_case_from_c():
     assert len(row["optimum"]["phi"]) == 13
 
 
+def test_an_axis_can_set_an_optimal_option(monkeypatch):
+    """An "optimal" case solves with its scenario's [optimal] options, which an axis may set:
+    a trade study over the clearance margin (the solve stubbed: what reaches it is checked)."""
+    import rlplan.optimal as optimal_module
+
+    seen = []
+
+    def stub(scenario, backend, options, **kwargs):
+        seen.append(options)
+        raise ScenarioError("stub", "not solved")
+
+    monkeypatch.setattr(optimal_module, "optimize", stub)
+    text = TINY.replace('strategies = ["baseline", "A"]', 'strategies = ["optimal"]').replace(
+        'field = "object.spin_rate"\nvalues = [0.01, 0.02]', 'field = "optimal.clearance"\nvalues = [0.05, 0.08]').replace(
+        "values = [90.0, 120.0]", "values = [120.0]")
+    rows = [run_case(case) for case in sweep_of(text).cases()]
+    assert all(row["status"] == "error: stub: not solved" for row in rows)
+    assert sorted(o.clearance for o in seen) == [0.05, 0.08] and {o.intervals for o in seen} == {12}
+
+
 def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, monkeypatch):
     """A pool whose worker died refuses new work: the sweep keeps the finished row and says
     which cases were lost and how many chained ones wait for them, instead of a raw traceback."""
