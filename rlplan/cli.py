@@ -425,20 +425,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default: the scenario's, or 12)")
     p.add_argument("--warm-start", default="C", metavar="{none,A,B,C,FILE}",
                    help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
-    p.add_argument("--max-time", type=float, default=None, help="IPOPT wall-time limit (s; default 60)")
+    p.add_argument("--max-time", type=float, default=None, help="IPOPT wall-time limit (s; default: the scenario's, or 60)")
     p.add_argument("--mu-init", type=float, default=None,
-                   help="IPOPT's first barrier parameter from a strategy or cold (default 0.1; measured before the "
+                   help="IPOPT's first barrier parameter from a strategy or cold (default: the scenario's, or 0.1; measured before the "
                         "current barrier settings, 0.01 took about half the iterations on III-C, but in one "
                         "neighbouring case found a worse optimum)")
     p.add_argument("--objective", choices=("energy", "kinetic"), default=None,
-                   help="what to minimise: ∫ τᵀτ dt (default) or ∫ φ̇ᵀ H_m φ̇ dt")
+                   help="what to minimise: ∫ τᵀτ dt (energy, the default unless the scenario says otherwise) or ∫ φ̇ᵀ H_m φ̇ dt")
     p.add_argument("--jerk-weight", type=float, default=None,
-                   help="weight of ∫ |φ⃛|² dt beside the objective (default 100, in the torque energy's units)")
+                   help="weight of ∫ |φ⃛|² dt beside the objective (default: the scenario's, or 100; in the torque energy's units)")
     p.add_argument("--orientation", action="append", default=[], metavar="ARM=ANGLE",
                    help="a hand's angle (rad) wanted at capture, as a cost (ARM: 1 for ee1); repeatable; "
                         "replaces the scenario's [optimal] orientation")
     p.add_argument("--orientation-weight", type=float, default=None,
-                   help="weight of --orientation per rad² against the objective scaled to the warm start's (default 1; "
+                   help="weight of --orientation per rad² against the objective scaled to the warm start's (default: the scenario's, or 1; "
                         "on III-C the capture pose has little freedom, and 1 moves it hardly at all)")
     p.add_argument("--capture-angular-velocity", action="append", default=[], metavar="ARM",
                    help="this hand (1 for ee1) ends turning at the object's spin rate, exactly; repeatable, "

@@ -229,11 +229,12 @@ class OptimalOptions:
         if self.J_margin_path is not None and not (_is_number(self.J_margin_path) and self.J_margin_path >= 0):
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
         if self.pd_base_rate is not None and not (_is_number(self.pd_base_rate) and self.pd_base_rate > 0):
-            raise ScenarioError("optimal.pd_base_rate", f"must be a positive number (rad/s) or None, got {self.pd_base_rate!r}")
-        if not (_is_number(self.mu_init) and self.mu_init > 0):
-            raise ScenarioError("optimal.mu_init", f"must be a positive number, got {self.mu_init!r}")
-        check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight",
-                                             "max_time", "tolerance"))
+            raise ScenarioError("optimal.pd_base_rate", f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
+        # IPOPT refuses a zero tolerance or time limit only once the NLP is built
+        for name in ("mu_init", "max_time", "tolerance"):
+            if not (_is_number(getattr(self, name)) and getattr(self, name) > 0):
+                raise ScenarioError(f"optimal.{name}", f"must be a positive number, got {getattr(self, name)!r}")
+        check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight"))
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
         for arm, angle in self.orientation.items():
@@ -947,7 +948,7 @@ def check_turning(structure: tuple[int, ...], angular: tuple[int, ...]) -> None:
     if any(not 0 <= arm < len(structure) for arm in angular):
         raise ScenarioError("optimal.capture_angular_velocity", f"{angular} are not all arm indices (0 to {len(structure) - 1})")
     free = max_independent("task", structure) - len(TRANSLATIONS) * len(structure)
-    if len(angular) > free:
+    if angular and len(angular) > free:  # a robot with no task rate to spare may still turn no hand
         raise ScenarioError("optimal.capture_angular_velocity",
                             f"{len(angular)} hands cannot all turn with the object: beside the hands' translations a "
                             f"reactionless plan of {sum(structure)} joints prescribes {free} more task rate(s)")
@@ -1405,12 +1406,14 @@ FLAGS = {"optimal.max_time": "--max-time", "optimal.objective": "--objective", "
 
 
 @contextlib.contextmanager
-def _flags_named():
-    """Re-raise an OptimalOptions field's ScenarioError under the command-line flag that set it."""
+def _flags_named(given):
+    """Re-raise an OptimalOptions field's ScenarioError under the command-line flag that set it
+    (a field in ``given``; one from the scenario's [optimal] table keeps its own name)."""
     try:
         yield
     except ScenarioError as exc:
-        flag = next((FLAGS[f] for f in FLAGS if exc.field == f or exc.field.startswith(f + ".")), None)
+        flag = next((FLAGS[f] for f in FLAGS if f.removeprefix("optimal.") in given
+                     and (exc.field == f or exc.field.startswith(f + "."))), None)
         if flag is None:
             raise
         raise ScenarioError(flag, exc.reason) from None
@@ -1450,7 +1453,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         given["capture_angular_velocity"] = tuple(turning)
     if args.orientation:
         given["orientation"] = _arm_angles(args.orientation, arms, "--orientation")
-    with _flags_named():
+    with _flags_named(given):
         options = replace(scenario.optimal, **given)
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
     strategy = args.warm_start in ("none", "A", "B", "C")
@@ -1459,13 +1462,13 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         if not source.is_file():
             raise ScenarioError("--warm-start", f"must be none, A, B, C or an optimal plan file; {source} is not a file")
         warm = Optimum.from_dict(plan_metadata(source).get("optimal", {}).get("nodes", {}), f"--warm-start {source}")
-        if args.intervals and args.intervals != warm.intervals:
+        if args.intervals is not None and args.intervals != warm.intervals:
             raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
         options = replace(options, intervals=warm.intervals)
     backend = make_backend(scenario.robot.structure, args)
     if strategy:
         warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-    with _flags_named():
+    with _flags_named(given):
         result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")

@@ -17,9 +17,9 @@ import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from .spatial_robot import SpatialArm, SpatialBase, SpatialLink, SpatialRobot
 from .tumbling import GrapplePoint, TumblingObject
 from .urdf import load_urdf
 
+if TYPE_CHECKING:  # the optimal planner reads scenarios: its options are imported where they are made
+    from .optimal import OptimalOptions
+
 BUILTIN = ("paper",)
 #: shipped spatial scenarios (``load_spatial_scenario``)
 SPATIAL_BUILTIN = ("spatial",)
@@ -45,14 +48,18 @@ TOP_KEYS = {"name", "description", "robot", "object", "start", "planner", "contr
 
 # ---------------------------------------------------------------- reading helpers
 
+def _key_text(key: str) -> str:
+    """A key as an error's path shows it: quoted, as in TOML, when it is empty or holds spaces or
+    control characters, so that the message stays on one line and says exactly which key."""
+    return key if key and key.isprintable() and not any(c.isspace() for c in key) else json.dumps(key)
+
+
 def _check_keys(table, path: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
     if not isinstance(table, Mapping):
         raise ScenarioError(path, f"must be a table, got {type(table).__name__}")
     for key in table:
         if key not in allowed:
-            # a key that is empty or holds spaces or control characters is shown quoted, as in TOML,
-            # so the message stays on one line and says exactly which key
-            shown = key if key and key.isprintable() and not any(c.isspace() for c in key) else json.dumps(key)
+            shown = _key_text(key)
             raise ScenarioError(f"{path}.{shown}" if path else shown, f"unknown key; expected one of {', '.join(sorted(allowed))}")
     for key in required:
         if key not in table:
@@ -161,7 +168,7 @@ class Scenario:
     hash: str = ""
     #: the optimal planner's options from the ``[optimal]`` table (``rlplan.optimal.OptimalOptions``;
     #: its defaults without one)
-    optimal: Any = None
+    optimal: OptimalOptions | None = None
 
     @property
     def label(self) -> str:
@@ -436,6 +443,9 @@ def _control(table, path="control") -> ControlSpec:
 #: the ``[optimal]`` table's keys: OptimalOptions' fields but ``verbose`` (a run's choice, not a study's)
 OPTIMAL_NUMBERS = ("final", "S_margin", "J_margin", "J_margin_path", "clearance", "tip_exclusion", "jerk_weight", "pd_base_rate",
                    "orientation_weight", "mu_init", "max_time", "tolerance")
+#: the numbers that may be None, written false (TOML has no null): a case or an axis can then
+#: set one back to "none" over a top-level value
+OPTIMAL_NONE = ("final", "J_margin_path", "pd_base_rate")
 OPTIMAL_KEYS = {"intervals", "keep_J_sign", "objective", "mu_strategy", "orientation", "capture_angular_velocity", *OPTIMAL_NUMBERS}
 
 
@@ -448,49 +458,70 @@ def arm_number(value, arms: int, path: str) -> int:
     return value - 1
 
 
-def optimal_options(table, structure: tuple[int, ...], path: str = "optimal"):
+def _orientation(table, arms: int, path: str) -> dict[int, float]:
+    """{arm index: angle (rad)} from a table of arm numbers (its keys, text in TOML) and angles."""
+    if not isinstance(table, Mapping):
+        raise ScenarioError(path, "must be a table of arm numbers and angles (rad), e.g. { 2 = 0.3 }")
+    out = {}
+    for arm, angle in table.items():
+        where = f"{path}.{_key_text(arm)}"
+        index = arm_number(arm, arms, where)
+        if index in out:
+            raise ScenarioError(where, f"gives arm {index + 1} twice")
+        out[index] = _number(angle, where)
+    return out
+
+
+def _arm_list(listed, arms: int, path: str) -> tuple[int, ...]:
+    """Arm indices from a list of distinct arm numbers."""
+    if not isinstance(listed, list):
+        raise ScenarioError(path, f"must be a list of arm numbers, e.g. [2], got {listed!r}")
+    out = []
+    for i, arm in enumerate(listed):
+        if isinstance(arm, str):  # only a table's keys are text in TOML: here an arm is a number
+            raise ScenarioError(f"{path}[{i}]", f"must be an arm number, got {arm!r}")
+        out.append(arm_number(arm, arms, f"{path}[{i}]"))
+    if len(set(out)) != len(out):
+        raise ScenarioError(path, f"lists an arm twice: {listed!r}")
+    return tuple(out)
+
+
+def optimal_options(table, structure: tuple[int, ...]) -> OptimalOptions:
     """The optimal planner's options (``rlplan.optimal.OptimalOptions``) from an ``[optimal]``
     table. Its keys are the fields' names; arms are numbered from 1, as ee1 is
     (``orientation = { 2 = 0.3 }`` in rad, ``capture_angular_velocity = [2]``); TOML has no null,
-    so ``pd_base_rate = false`` imposes no PD bound."""
+    so ``pd_base_rate = false`` imposes no PD bound (and ``final``, ``J_margin_path`` false are
+    their defaults, None)."""
     from .optimal import OptimalOptions, check_turning  # that module reads scenarios: imported when used
 
-    t = _check_keys(table, path, OPTIMAL_KEYS)
-    arms, values = len(structure), dict(t)
-    if values.get("pd_base_rate") is False:
-        values["pd_base_rate"] = None
-    elif values.get("pd_base_rate") is True:
-        raise ScenarioError(f"{path}.pd_base_rate", "must be a base rate (rad/s), or false for no PD bound")
+    path = "optimal"  # the name OptimalOptions' own errors give
+    values = dict(_check_keys(table, path, OPTIMAL_KEYS))
+    for key in OPTIMAL_NONE:
+        if values.get(key) is False:
+            values[key] = None
+        elif values.get(key) is True:
+            raise ScenarioError(f"{path}.{key}", "must be a number, or false for none")
     for key in OPTIMAL_NUMBERS:
         if values.get(key) is not None:
             values[key] = _number(values[key], f"{path}.{key}")
-    if "keep_J_sign" in t and not isinstance(t["keep_J_sign"], bool):
-        raise ScenarioError(f"{path}.keep_J_sign", f"must be true or false, got {t['keep_J_sign']!r}")
-    if "orientation" in t:
-        if not isinstance(t["orientation"], Mapping):
-            raise ScenarioError(f"{path}.orientation", "must be a table of arm numbers and angles (rad), e.g. { 2 = 0.3 }")
-        values["orientation"] = {arm_number(arm, arms, f"{path}.orientation.{arm}"): _number(angle, f"{path}.orientation.{arm}")
-                                 for arm, angle in t["orientation"].items()}
-    if "capture_angular_velocity" in t:
-        listed = t["capture_angular_velocity"]
-        if not isinstance(listed, list):
-            raise ScenarioError(f"{path}.capture_angular_velocity", f"must be a list of arm numbers, e.g. [2], got {listed!r}")
-        arms_listed = [arm_number(a, arms, f"{path}.capture_angular_velocity[{i}]") for i, a in enumerate(listed)]
-        if len(set(arms_listed)) != len(arms_listed):
-            raise ScenarioError(f"{path}.capture_angular_velocity", f"lists an arm twice: {listed!r}")
-        values["capture_angular_velocity"] = tuple(arms_listed)
-    options = _wrapped(lambda: OptimalOptions(**values), path)
-    _wrapped(lambda: check_turning(structure, options.capture_angular_velocity), path)
+    if not isinstance(values.get("keep_J_sign", False), bool):
+        raise ScenarioError(f"{path}.keep_J_sign", f"must be true or false, got {values['keep_J_sign']!r}")
+    if "orientation" in values:
+        values["orientation"] = _orientation(values["orientation"], len(structure), f"{path}.orientation")
+    if "capture_angular_velocity" in values:
+        values["capture_angular_velocity"] = _arm_list(values["capture_angular_velocity"], len(structure),
+                                                       f"{path}.capture_angular_velocity")
+    options = OptimalOptions(**values)
+    check_turning(structure, options.capture_angular_velocity)
     return options
 
 
-def optimal_table(options) -> dict:
+def optimal_table(options: OptimalOptions) -> dict:
     """``options`` as an ``[optimal]`` table (``optimal_options``' inverse): a plan file's record of them."""
     table = {key: getattr(options, key) for key in sorted(OPTIMAL_KEYS)}
     table["orientation"] = {str(arm + 1): angle for arm, angle in options.orientation.items()}
     table["capture_angular_velocity"] = [arm + 1 for arm in options.capture_angular_velocity]
-    table["pd_base_rate"] = False if options.pd_base_rate is None else options.pd_base_rate
-    return {key: value for key, value in table.items() if value is not None}
+    return {key: False if key in OPTIMAL_NONE and value is None else value for key, value in table.items()}
 
 
 # ---------------------------------------------------------------- documents

@@ -467,12 +467,24 @@ def test_optimize_takes_the_scenario_s_optimal_table_and_a_flag_replaces_one_val
     monkeypatch.setattr(optimal, "optimize", stub)
     path = work / "study.toml"
     path.write_text(PAPER_TEXT + "\n[optimal]\nintervals = 10\nclearance = 0.08\npd_base_rate = false\n"
-                    "capture_angular_velocity = [2]\n", encoding="utf-8")
+                    "capture_angular_velocity = [2]\nmu_init = 0.01\nobjective = \"kinetic\"\n", encoding="utf-8")
     result = run_main(capsys, "optimize", f"{path}:III-C", "--intervals", "14", "--warm-start", "none", "--out", work / "study.npz")
     assert result.returncode != 0 and "solved no further" in result.stderr
     (options,) = seen
     assert (options.intervals, options.clearance, options.pd_base_rate, options.capture_angular_velocity) == (14, 0.08, None, (1,))
-    assert options.objective == "energy" and options.max_time == 60.0  # neither the table nor a flag: the defaults
+    # the table's values that have flags, the flags not given; and neither: the default
+    assert (options.mu_init, options.objective, options.max_time) == (0.01, "kinetic", 60.0)
+
+
+def test_only_an_option_a_flag_gave_is_named_by_the_flag():
+    """An [optimal] table's value that fails (e.g. on the case's start) keeps its own name."""
+    from rlplan.errors import ScenarioError
+    from rlplan.optimal import _flags_named
+
+    for given, field in (({"capture_angular_velocity": (1,)}, "--capture-angular-velocity"), ({}, "optimal.capture_angular_velocity")):
+        with pytest.raises(ScenarioError) as info, _flags_named(given):
+            raise ScenarioError("optimal.capture_angular_velocity", "singular at the start")
+        assert info.value.field == field
 
 
 TWICE = ("--capture-angular-velocity", "2", "--capture-angular-velocity", "2")
@@ -484,7 +496,8 @@ BOTH = ("--capture-angular-velocity", "1", "--capture-angular-velocity", "2")
     (("--orientation", "0=0.1"), "numbered 1 to 2"), (("--orientation", "1=0.1", "--orientation", "1=0.2"), "arm 1 twice"),
     (("--capture-angular-velocity", "ee1"), "numbered 1 to 2"), (("--capture-angular-velocity", "\u00b2"), "numbered 1 to 2"),
     (TWICE, "an arm twice"), (BOTH, "cannot all turn"),
-    (("--jerk-weight", "-1"), "non-negative"), (("--objective", "kinetic", "--max-time", "-1"), "non-negative")])
+    (("--jerk-weight", "-1"), "non-negative"), (("--objective", "kinetic", "--max-time", "-1"), "positive number"),
+    (("--max-time", "0"), "positive number")])
 def test_optimize_refuses_a_bad_option_naming_the_flag(capsys, monkeypatch, flags, reason):
     """Before any plan is made: the strategy planner is not reached."""
     from rlplan import optimal

@@ -5,20 +5,25 @@ less energy than the paper's strategies A, B and C."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+import tomllib
+from importlib import resources
 
 import numpy as np
 import pytest
 
 from rlplan.errors import ScenarioError
 from rlplan.optimal import OptimalOptions, optimize, plan_energy
-from rlplan.scenario import load_scenario, optimal_options, optimal_table
+from rlplan.scenario import OPTIMAL_KEYS, build_scenario, load_scenario, optimal_options, optimal_table
+
+PAPER_TEXT = resources.files("rlplan.data").joinpath("paper.toml").read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
                                  {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"},
                                  {"mu_strategy": "probing"},
-                                 {"mu_init": 0.0}, {"mu_init": "0.01"}, {"capture_angular_velocity": (1, 1)},
+                                 {"mu_init": 0.0}, {"mu_init": "0.01"}, {"max_time": 0.0}, {"tolerance": 0.0}, {"capture_angular_velocity": (1, 1)},
                                  {"capture_angular_velocity": "1"}, {"capture_angular_velocity": (True,)},
                                  {"capture_angular_velocity": (-1,)}, {"orientation": {True: 0.5}}, {"orientation": {-1: 0.5}}])
 def test_invalid_options_name_the_field(bad):
@@ -39,7 +44,28 @@ def test_a_scenario_s_optimal_table_sets_the_options():
     assert options == OptimalOptions(intervals=10, clearance=0.08, pd_base_rate=None, objective="kinetic", orientation={0: 0.25},
                                      capture_angular_velocity=(1,), keep_J_sign=True, final=24.0)
     assert optimal_options(optimal_table(options), (3, 3)) == options
+    # every field has its key (but verbose, a run's choice): a new option cannot be missed here
+    assert OPTIMAL_KEYS == {f.name for f in dataclasses.fields(OptimalOptions)} - {"verbose"}
     assert optimal_table(options)["pd_base_rate"] is False and optimal_table(options)["capture_angular_velocity"] == [2]
+    # false is "none" for every option that may be None: a case can set a top-level value back
+    reset = load_scenario("paper:III-C", overrides=("optimal.final=24", "optimal.J_margin_path=0.1", "optimal.final=false",
+                                                    "optimal.J_margin_path=false")).optimal
+    assert reset.final is None and reset.J_margin_path is None
+
+
+def test_a_robot_with_no_task_rate_to_spare_still_loads():
+    """Two 2-link arms: a reactionless plan prescribing both hands' translations has no task
+    rate left for a hand's angle (3 - 1 - 4 < 0), which matters only when one is asked for."""
+    document = tomllib.loads(PAPER_TEXT)
+    for arm in document["robot"]["arms"]:
+        arm["links"] = arm["links"][:2]
+    segment = {"level": "joint", "duration": 10.0, "independent": ["phi2", "phi3", "phi4"], "end": {"phi2": 0.5}}
+    resolved = {"robot": document["robot"], "start": {"base": [0.0, 0.0, 0.0], "joints": [1.2, -0.6, -1.2, 0.6]},
+                "segments": [segment]}
+    assert build_scenario(resolved).optimal == OptimalOptions()
+    with pytest.raises(ScenarioError, match="cannot all turn") as info:
+        build_scenario({**resolved, "optimal": {"capture_angular_velocity": [1]}})
+    assert info.value.field == "optimal.capture_angular_velocity"
 
 
 @pytest.mark.parametrize("override, field", [
@@ -52,6 +78,9 @@ def test_a_scenario_s_optimal_table_sets_the_options():
     ("optimal.capture_angular_velocity=[true]", "optimal.capture_angular_velocity[0]"),
     ("optimal.capture_angular_velocity=2", "optimal.capture_angular_velocity"),
     ("optimal.capture_angular_velocity=[2, 2]", "optimal.capture_angular_velocity"),
+    ("optimal.capture_angular_velocity=['2']", "optimal.capture_angular_velocity[0]"),
+    ("optimal.orientation={1=0.1, 01=0.2}", "optimal.orientation.01"), ("optimal.final=true", "optimal.final"),
+    ("optimal.tolerance=0", "optimal.tolerance"),
     # the redundancy allows one turning hand on the paper's robot
     ("optimal.capture_angular_velocity=[1, 2]", "optimal.capture_angular_velocity"),
     ("optimal=3", "optimal")])

@@ -71,16 +71,20 @@ def test_the_derivative_threads_default_to_the_cores_and_sweep_workers_share_the
 
 
 def test_an_ipopt_that_stopped_before_iterating_reports_no_iterations():
-    """CasADi leaves the iteration count unset when IPOPT refuses its options (no HSL MC19
-    here for equilibration scaling): the count read is 0, not whatever that memory held."""
+    """CasADi leaves the iteration count unset when IPOPT refuses its options (292,523,184 was
+    read once): without the per-iteration record there were no iterations. Here, without HSL's
+    MC19, equilibration scaling is refused; a wheel with HSL would solve, and count."""
     import casadi as ca
 
     from rlplan.solver import ipopt, iterations
 
+    assert iterations({"iter_count": 292523184, "return_status": "Invalid_Option"}) == 0
+    assert iterations({"iter_count": 3, "iterations": {"obj": [1.0, 0.5, 0.2, 0.1]}}) == 3
     x = ca.SX.sym("x", 2)
-    for extra, expected in (({"nlp_scaling_method": "equilibration-based"}, "Invalid_Option"), ({}, "Solve_Succeeded")):
+    for extra in ({"nlp_scaling_method": "equilibration-based"}, {}):
         solver = ipopt("tiny", {"x": x, "f": ca.sumsqr(x - 1)}, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", **extra}})
         solver(x0=[3.0, -2.0])
         stats = solver.stats()
-        assert stats["return_status"] == expected
-        assert iterations(stats) == (0 if extra else stats["iter_count"]) and (extra or iterations(stats) >= 1)
+        refused = stats["return_status"] == "Invalid_Option"
+        assert refused or stats["return_status"] == "Solve_Succeeded"
+        assert iterations(stats) == (0 if refused else stats["iter_count"]) and (refused or iterations(stats) >= 1)
