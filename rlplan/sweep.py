@@ -40,8 +40,9 @@ energy in 11 of 25 cases, but raised it in 7 and took as long in all: it is not 
 base scenario's and the strategies' alike, so every plan captures at that instant. Velocities
 (via points, segment ends, the object's) are left as they are.
 
-Each case has a stable key. ``run_sweep`` appends a row per finished case to
-``results.csv`` and never recomputes a key found there. At the end it writes the sorted
+Each case has a stable key (``case_key``), which changes with the scenario files it reads.
+``run_sweep`` appends a row per finished case to ``results.csv`` and never recomputes a key
+found there. At the end it writes the sorted
 ``table.csv``. Cases run on any ``concurrent.futures.Executor``: a local process pool by
 default, or Dask through ``dask_executor``.
 """
@@ -75,12 +76,13 @@ from .errors import ResultFileError, RlplanError, ScenarioError
 from .plan import Plan
 from .results import _interrupts_deferred, atomic_write_bytes
 from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_scenario, read_document,
-                       resolve_document, split_reference)
+                       resolve_document, scenario_hash, split_reference)
 from .solver import DERIVATIVE_THREADS, derivative_threads
 
 #: part of every case key: a change in what a case computes must change this, so that old
 #: results.csv rows are not taken for new ones
-SWEEP_FORMAT = "rlplan-sweep/1"
+#: (/2: the key holds the scenario documents' contents, ``documents_hash``, and ``simulate``)
+SWEEP_FORMAT = "rlplan-sweep/2"
 STRATEGIES = ("baseline", "A", "B", "C", "optimal")
 #: the sweeps shipped in rlplan/data, loadable by name (``rlplan sweep sweep-iii-c``)
 BUILTIN_SWEEPS = ("sweep-iii-c",)
@@ -118,7 +120,8 @@ class Case:
     base : the reference as the sweep file writes it (it goes into the key); reference : the
     same, resolved against the sweep file's folder (what is loaded); backend : load_backend's
     ``prefer``; after : the key of the case whose optimum starts this one (a chained
-    "optimal" case), None for a start from strategy C.
+    "optimal" case), None for a start from strategy C; contents : ``documents_hash`` of the
+    scenarios the case reads (it goes into the key).
     """
 
     base: str
@@ -128,10 +131,11 @@ class Case:
     simulate: bool = False
     backend: str = "auto"
     after: str | None = None
+    contents: str = ""
 
     @property
     def key(self) -> str:
-        return case_key(self.base, self.assignments, self.strategy, self.after)
+        return case_key(self.base, self.assignments, self.strategy, self.after, self.contents, self.simulate)
 
     def inputs(self) -> dict:
         return {**dict(self.assignments), "strategy": self.strategy}
@@ -154,6 +158,8 @@ class Sweep:
     backend: str = "auto"
     #: the axis field along which "optimal" cases start from their neighbour's optimum (None: each from C)
     chain: str | None = None
+    #: ``documents_hash`` of the base scenario's file and the paper's
+    contents: str = ""
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -163,7 +169,8 @@ class Sweep:
         """The cartesian product of the axes (in declared order) times the strategies; with a
         chain, each "optimal" case names the case before it along the chain's axis."""
         fields = [axis.field for axis in self.axes]
-        cases = [Case(self.base, self.reference, tuple(zip(fields, values)), strategy, self.simulate, self.backend)
+        cases = [Case(self.base, self.reference, tuple(zip(fields, values)), strategy, self.simulate, self.backend,
+                      contents=self.contents)
                  for values in itertools.product(*(axis.values for axis in self.axes)) for strategy in self.strategies]
         if self.chain is None:
             return tuple(cases)
@@ -188,13 +195,16 @@ def _canonical(value):
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
 
 
-def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str, after: str | None = None) -> str:
-    """sha256 of the base reference, the axis assignments, the strategy, the sweep format and,
-    for a chained case, its predecessor's key.
+def case_key(base: str, assignments: Iterable[tuple[str, object]], strategy: str, after: str | None = None,
+             contents: str = "", simulate: bool = False) -> str:
+    """sha256 of the base reference, the axis assignments, the strategy, the sweep format, the
+    scenario documents' contents (``documents_hash``: an edited base file is a new sweep, not a
+    resumed one), whether the case is simulated (its row's max |ω_b|) and, for a chained case,
+    its predecessor's key.
 
     The assignments are sorted by field and numbers written as floats, so that reordering the
     axes or writing 60 for 60.0 does not change the key."""
-    payload = {"format": SWEEP_FORMAT, "base": base, "strategy": strategy,
+    payload = {"format": SWEEP_FORMAT, "base": base, "strategy": strategy, "contents": contents, "simulate": bool(simulate),
                "axes": sorted([field, _canonical(value)] for field, value in assignments)}
     if after is not None:
         payload["after"] = after
@@ -246,10 +256,19 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
         axes.append(axis)
     if chain is not None and chain not in {axis.field for axis in axes}:
         raise ScenarioError(chain_path, f"must be one of the swept fields ({', '.join(a.field for a in axes)}), got {chain!r}")
-    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain)
+    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain, documents_hash(reference))
     _check_fields(sweep)
     _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
     return sweep
+
+
+def documents_hash(reference: str) -> str:
+    """sha256 of what a case reads besides its key's fields: the base scenario's document (all
+    its cases) and the paper's (strategies A, B and C plan its cases' segments). Parsed TOML, so
+    a comment or a layout change leaves it as it was."""
+    base, _ = read_document(split_reference(reference)[0])
+    paper, _ = read_document("paper")
+    return scenario_hash({"base": base, "paper": paper})
 
 
 def _resolve_reference(base: str, directory: Path) -> str:

@@ -22,6 +22,7 @@ from rlplan.sweep import (RESULTS_NAME, _plan, case_scenario, dask_executor, env
                           read_results, run_case, run_sweep, strategy_scenario, strategy_summary, worker_backend)
 
 PNG = b"\x89PNG\r\n\x1a\n"
+PAPER_TEXT = resources.files("rlplan.data").joinpath("paper.toml").read_text(encoding="utf-8")
 #: 2 spin rates x 2 capture times x baseline and A: 8 cases of about 0.5 s
 TINY = """
 [sweep]
@@ -175,6 +176,8 @@ def test_cases_and_keys_are_deterministic():
     # ... but another base, strategy or value is another case
     assert sweep_of(TINY.replace("III-C", "III-B")).cases()[0].key != cases[0].key
     assert sweep_of(TINY.replace("0.01", "0.015")).cases()[0].key != cases[0].key
+    # ... and a simulated case another row (it has max |omega_b|)
+    assert sweep_of(TINY.replace('strategies = ', 'simulate = true\nstrategies = ')).cases()[0].key != cases[0].key
 
 
 def test_grid_and_random_axes():
@@ -254,6 +257,30 @@ def test_an_interrupted_sweep_resumes_without_recomputing(tiny_run, tmp_path):
     assert (tmp_path / RESULTS_NAME).read_bytes().count(b"\n") == 9  # header + 8 whole lines
     again = CountingExecutor()
     assert run_sweep(sweep_of(TINY), tmp_path, executor=again, progress=False).reused == 8 and not again.submitted
+
+
+def test_an_edited_base_scenario_is_a_new_sweep_and_a_comment_is_not(tmp_path):
+    """Resuming reuses a case's row only while the scenario it read is the same: a changed table
+    of the base file (here an [optimal] table added) runs the cases again."""
+    scenario = tmp_path / "study.toml"
+    scenario.write_text(PAPER_TEXT, encoding="utf-8")
+    sweep_file = tmp_path / "study-sweep.toml"
+    sweep_file.write_text(TINY.replace('"paper:III-C"', '"study.toml:III-C"').replace('["baseline", "A"]', '["baseline"]')
+                          .replace("values = [0.01, 0.02]", "values = [0.02]").replace("values = [90.0, 120.0]", "values = [120.0]"),
+                          encoding="utf-8")
+    out = tmp_path / "out"
+
+    def submitted() -> int:
+        executor = CountingExecutor()
+        run_sweep(load_sweep(sweep_file), out, executor=executor, progress=False)
+        return len(executor.submitted)
+
+    assert submitted() == 1
+    scenario.write_text(PAPER_TEXT + "\n# a note on the study\n", encoding="utf-8")
+    assert submitted() == 0
+    scenario.write_text(PAPER_TEXT + "\n[optimal]\nclearance = 0.08\n", encoding="utf-8")
+    assert submitted() == 1
+    assert len(table(out / "table.csv")) == 1  # the earlier row is not in the new table
 
 
 def test_results_of_another_sweep_are_refused(tiny_run, tmp_path):
