@@ -175,6 +175,17 @@ def test_check_accepts_every_paper_case(capsys, case):
     assert_ok(result)
     assert result.stdout.startswith(f"paper:{case}: valid.")
     assert load_scenario(f"paper:{case}").hash[:12] in result.stdout
+    assert "optimal planner" not in result.stdout  # no [optimal] table: nothing to say
+
+
+def test_check_shows_the_optimal_options_the_scenario_changes(capsys):
+    result = run_main(capsys, "check", "paper:III-C", "--set", "optimal.clearance=0.08", "--set", "optimal.pd_base_rate=false",
+                      "--set", "optimal.capture_angular_velocity=[2]")
+    assert_ok(result)
+    assert result.stdout.rstrip().endswith(
+        "; optimal planner: capture_angular_velocity = [2], clearance = 0.08, pd_base_rate = false")
+    line = failure_line(run_main(capsys, "check", "paper:III-C", "--set", "optimal.capture_angular_velocity=[1, 2]"), 2)
+    assert "optimal.capture_angular_velocity" in line and "cannot all turn" in line
 
 
 def test_check_an_invalid_scenario_names_the_field(env, capsys, invalid_scenario):
