@@ -145,12 +145,12 @@ def _print(args, text: str) -> None:
 
 def cmd_check(args) -> int:
     from .optimal import OptimalOptions
-    from .scenario import optimal_table
+    from .scenario import optimal_table, toml_literal
 
     s = _scenario(args)
     # the [optimal] table's values that are not the defaults, as the table writes them
     table, defaults = optimal_table(s.optimal), optimal_table(OptimalOptions())
-    changed = ", ".join(f"{key} = {json.dumps(value)}" for key, value in table.items() if value != defaults[key])
+    changed = ", ".join(f"{key} = {toml_literal(value)}" for key, value in table.items() if value != defaults[key])
     print(f"{s.label}: valid. {len(s.robot.arms)} arms {s.robot.structure}, {len(s.segments)} segment(s), "
           f"{s.duration:g} s; start phi = {np.round(s.q0[3:], 4).tolist()}; hash {s.hash[:12]}"
           + (f"; optimal planner: {changed}" if changed else ""))

@@ -524,6 +524,20 @@ def optimal_table(options: OptimalOptions) -> dict:
     return {key: False if key in OPTIMAL_NONE and value is None else value for key, value in table.items()}
 
 
+def toml_literal(value) -> str:
+    """``value`` in TOML syntax, as ``apply_override`` reads it: scalars, lists, inline tables."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a TOML basic string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        items = ", ".join(f"{json.dumps(str(k))} = {toml_literal(v)}" for k, v in value.items())
+        return f"{{ {items} }}" if value else "{}"
+    return repr(value)  # ints; floats round-trip exactly (inf and nan are TOML too)
+
+
 # ---------------------------------------------------------------- documents
 
 def merge(base: dict, over: dict) -> dict:

@@ -37,8 +37,9 @@ III-C grid (steps of 0.01 rad/s) chaining lowered the median case from 20.8 to 1
 energy in 11 of 25 cases, but raised it in 7 and took as long in all: it is not the default.
 
 ``capture_time`` scales every segment's duration and via-point times proportionally, the
-base scenario's and the strategies' alike, so every plan captures at that instant. Velocities
-(via points, segment ends, the object's) are left as they are.
+base scenario's and the strategies' alike, so every plan captures at that instant, and the
+optimal planner's final window (``[optimal] final``) by the same factor. Velocities (via
+points, segment ends, the object's) are left as they are.
 
 Each case has a stable key (``case_key``), which changes with the scenario files it reads.
 ``run_sweep`` appends a row per finished case to ``results.csv`` and never recomputes a key
@@ -76,7 +77,7 @@ from .errors import ResultFileError, RlplanError, ScenarioError
 from .plan import Plan
 from .results import _interrupts_deferred, atomic_write_bytes
 from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_scenario, read_document,
-                       resolve_document, scenario_hash, split_reference)
+                       resolve_document, scenario_hash, split_reference, toml_literal)
 from .solver import DERIVATIVE_THREADS, derivative_threads
 
 #: part of every case key: a change in what a case computes must change this, so that old
@@ -256,7 +257,7 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
         axes.append(axis)
     if chain is not None and chain not in {axis.field for axis in axes}:
         raise ScenarioError(chain_path, f"must be one of the swept fields ({', '.join(a.field for a in axes)}), got {chain!r}")
-    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain, documents_hash(reference))
+    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain, contents=documents_hash(reference))
     _check_fields(sweep)
     _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
     return sweep
@@ -380,35 +381,30 @@ def _check_strategies(sweep: Sweep, path: str) -> None:
 
 # ---------------------------------------------------------------- the scenarios of a case
 
-def _toml_literal(value) -> str:
-    """``value`` in the TOML syntax ``apply_override`` reads."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)  # a JSON string is a TOML basic string
-    return repr(value)  # ints; floats round-trip exactly (inf and nan are TOML too)
-
-
 def capture_time(assignments: Iterable[tuple[str, object]]) -> float | None:
     return next((float(v) for f, v in assignments if f == CAPTURE_TIME), None)
 
 
 def rescaled(document: dict, capture: float) -> dict:
     """A resolved (already validated) document with every segment duration and via time scaled
-    by the same factor, so that the segments end at ``capture`` seconds."""
+    by the same factor, so that the segments end at ``capture`` seconds; and the optimal
+    planner's final window (``[optimal] final``), which must stay a whole number of intervals."""
     out = copy.deepcopy(document)
     factor = capture / sum(float(s["duration"]) for s in out["segments"])
     for segment in out["segments"]:
         segment["duration"] = segment["duration"] * factor
         for via in segment.get("via", []):
             via["time"] = via["time"] * factor
+    final = out.get("optimal", {}).get("final")
+    if isinstance(final, (int, float)) and not isinstance(final, bool):  # false: none
+        out["optimal"]["final"] = final * factor
     return out
 
 
 def case_scenario(reference: str, assignments: Iterable[tuple[str, object]]) -> Scenario:
     """The base scenario with the case's fields set (``--set`` semantics) and its capture time applied."""
     assignments = tuple(assignments)
-    overrides = tuple(f"{f}={_toml_literal(v)}" for f, v in assignments if f != CAPTURE_TIME)
+    overrides = tuple(f"{f}={toml_literal(v)}" for f, v in assignments if f != CAPTURE_TIME)
     scenario = load_scenario(reference, overrides=overrides)
     capture = capture_time(assignments)
     return scenario if capture is None else build_scenario(rescaled(scenario.resolved, capture))
@@ -519,6 +515,9 @@ def run_case(case: Case, previous: dict | None = None) -> dict:
     "optimum", which is not a column.
     """
     started = time.perf_counter()
+    if case.contents and documents_hash(case.reference) != case.contents:
+        # a row computed now would be filed under the old files' key, and reused were they put back
+        raise RlplanError(f"{case.reference}: the scenario files changed since the sweep was read: run the sweep again")
     row = {**case.inputs(), "success": False, "status": "", "stop_reason": "", "stop_time_s": float("nan"),
            "energy": float("nan"), "min_S": float("nan"), "min_clearance_m": float("nan"), "collision_free": None,
            "max_omega_base": float("nan")}
@@ -685,7 +684,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
                 future = next(as_completed(futures))
                 case = futures.pop(future)
                 try:
-                    row = future.result()
+                    row = {**future.result(), "key": case.key}  # this process's key, not a worker's
                 except Exception as exc:  # noqa: BLE001 -- the worker failed, not the case: keep the others
                     broken.append(f"{case.describe()}: {type(exc).__name__}: {exc}")
                     row = None

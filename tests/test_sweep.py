@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from rlplan.cli import main
-from rlplan.errors import ResultFileError, ScenarioError
+from rlplan.errors import ResultFileError, RlplanError, ScenarioError
 from rlplan.optimal import strategy_plan
 from rlplan.planner import plan_segments
-from rlplan.scenario import load_scenario
+from rlplan.scenario import load_scenario, toml_literal
 from rlplan.sweep import (RESULTS_NAME, _plan, case_scenario, dask_executor, envelope_figure, load_sweep, parse_sweep,
                           read_results, run_case, run_sweep, strategy_scenario, strategy_summary, worker_backend)
 
@@ -281,6 +281,23 @@ def test_an_edited_base_scenario_is_a_new_sweep_and_a_comment_is_not(tmp_path):
     scenario.write_text(PAPER_TEXT + "\n[optimal]\nclearance = 0.08\n", encoding="utf-8")
     assert submitted() == 1
     assert len(table(out / "table.csv")) == 1  # the earlier row is not in the new table
+    # a case run after its files changed (a long sweep, a worker's own copy) is refused, not filed
+    (case,) = load_sweep(sweep_file).cases()
+    scenario.write_text(PAPER_TEXT + "\n[optimal]\nclearance = 0.09\n", encoding="utf-8")
+    with pytest.raises(RlplanError, match="changed since the sweep was read"):
+        run_case(case)
+
+
+def test_a_capture_time_axis_scales_the_optimal_final_window_with_the_segments():
+    """The closing window stays the same share of the plan: a whole number of intervals."""
+    scenario = case_scenario("paper:III-C", [("optimal.final", 20.0), ("capture_time", 90.0)])
+    assert scenario.duration == pytest.approx(90.0) and scenario.optimal.final == pytest.approx(15.0)
+    assert case_scenario("paper:III-C", [("optimal.final", False), ("capture_time", 90.0)]).optimal.final is None
+
+
+@pytest.mark.parametrize("value", [True, 'a "quoted" word', 3, 0.1, float("inf"), [2], {"1": 0.25}, {}, {"a b": [1, {"x": 2.5}]}])
+def test_values_are_written_as_toml_that_reads_back(value):
+    assert tomllib.loads(f"v = {toml_literal(value)}")["v"] == value
 
 
 def test_results_of_another_sweep_are_refused(tiny_run, tmp_path):
