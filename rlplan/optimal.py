@@ -229,7 +229,8 @@ class OptimalOptions:
         if self.J_margin_path is not None and not (_is_number(self.J_margin_path) and self.J_margin_path >= 0):
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
         if self.pd_base_rate is not None and not (_is_number(self.pd_base_rate) and self.pd_base_rate > 0):
-            raise ScenarioError("optimal.pd_base_rate", f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
+            raise ScenarioError("optimal.pd_base_rate",
+                                f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
         # IPOPT refuses a zero tolerance or time limit only once the NLP is built
         for name in ("mu_init", "max_time", "tolerance"):
             if not (_is_number(getattr(self, name)) and getattr(self, name) > 0):

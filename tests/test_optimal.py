@@ -22,8 +22,8 @@ PAPER_TEXT = resources.files("rlplan.data").joinpath("paper.toml").read_text(enc
 
 @pytest.mark.parametrize("bad", [{"intervals": 2}, {"objective": "speed"}, {"clearance": -1.0}, {"S_margin": float("nan")},
                                  {"jerk_weight": -1.0}, {"pd_base_rate": 0.0}, {"pd_base_rate": "1e-5"},
-                                 {"mu_strategy": "probing"},
-                                 {"mu_init": 0.0}, {"mu_init": "0.01"}, {"max_time": 0.0}, {"tolerance": 0.0}, {"capture_angular_velocity": (1, 1)},
+                                 {"mu_strategy": "probing"}, {"max_time": 0.0}, {"tolerance": 0.0},
+                                 {"mu_init": 0.0}, {"mu_init": "0.01"}, {"capture_angular_velocity": (1, 1)},
                                  {"capture_angular_velocity": "1"}, {"capture_angular_velocity": (True,)},
                                  {"capture_angular_velocity": (-1,)}, {"orientation": {True: 0.5}}, {"orientation": {-1: 0.5}}])
 def test_invalid_options_name_the_field(bad):
