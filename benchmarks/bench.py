@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 import rlplan.calls as rlplan_calls
-from rlplan.results import atomic_write_bytes
+from rlplan.results import atomic_write_bytes, json_safe
 
 ROOT = Path(__file__).resolve().parent.parent
 try:
@@ -1163,23 +1163,6 @@ def table(result: dict) -> str:
 
 # ---------------------------------------------------------------- main
 
-def _clean(value):
-    """JSON-safe: non-finite floats to None, numpy scalars and arrays to Python."""
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def run(quick: bool = False, out_dir: Path | str | None = None, quiet: bool = False) -> dict:
     """Run every section; print the table (unless ``quiet``); write the JSON; return the results."""
     started = time.perf_counter()
@@ -1218,7 +1201,7 @@ def run(quick: bool = False, out_dir: Path | str | None = None, quiet: bool = Fa
         "operations": operations,
         "wall_s": time.perf_counter() - started,
     }
-    result = _clean(result)
+    result = json_safe(result)
     out_dir.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     text = json.dumps(result, indent=1, allow_nan=False)

@@ -11,7 +11,6 @@ four under the PD law of eq 13, prints the README's comparison table, writes it 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from rlplan.backend import load_backend  # noqa: E402
 from rlplan.collision import clearances  # noqa: E402
 from rlplan.figures import plot_paths  # noqa: E402
 from rlplan.optimal import OptimalOptions, optimize, plan_energy, strategy_plan  # noqa: E402
+from rlplan.results import atomic_write_bytes, json_bytes  # noqa: E402
 from rlplan.scenario import load_scenario  # noqa: E402
 from rlplan.simulator import SimulationOptions, simulate_plan  # noqa: E402
 
@@ -65,8 +65,8 @@ def main(argv=None) -> int:
               f"{'yes' if r['collision_free'] else 'no: ' + '; '.join(r['contacts'])} | {r['peak_torque']:.3f} | {r['max_omega_base']:.2g} |")
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "optimal-comparison.json").write_text(json.dumps({"rows": rows, "status": result.status, "wall_seconds": wall,
-                                                               "iterations": result.iterations}, indent=2, default=float))
+    atomic_write_bytes(out / "optimal-comparison.json", json_bytes({"rows": rows, "status": result.status, "wall_seconds": wall,
+                                                                    "iterations": result.iterations}, indent=2))
     fig, axes = plt.subplots(1, 4, figsize=(20, 5.5))
     for ax, (name, plan) in zip(axes, [*((f"strategy {s}", plans[s]) for s in "ABC"),
                                          ("optimal", result.plan if result.plan is not None else plans["C"])]):

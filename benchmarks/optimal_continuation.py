@@ -13,7 +13,6 @@ case warm from strategy C. Prints a table and writes ``benchmarks/results/optima
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 
 from rlplan.backend import load_backend
 from rlplan.optimal import OptimalOptions, optimize, strategy_plan
+from rlplan.results import atomic_write_bytes, json_bytes
 from rlplan.scenario import load_scenario
 from rlplan.sweep import case_scenario
 
@@ -85,9 +85,7 @@ def main(argv=None) -> int:
           f"IPOPT median {np.median(times):.2f} s, max {max(times):.2f} s")
     out = ROOT / "benchmarks" / "results" / "optimal-continuation.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"rows": rows}, indent=1, default=float))
-    tmp.replace(out)
+    atomic_write_bytes(out, json_bytes({"rows": rows}))
     print(f"wrote {out}")
     return 0
 

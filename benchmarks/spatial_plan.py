@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ import bench
 from rlplan.backend import load_backend
 from rlplan.coordinates import coordinate_names
 from rlplan.planner import PlannerOptions, SegmentSpec, plan_segments
-from rlplan.results import atomic_write_bytes
+from rlplan.results import atomic_write_bytes, json_bytes
 from rlplan.scenario import load_spatial_scenario
 from rlplan.simulator import SimulationOptions, simulate_plan
 from spatial_step import DEPENDENT
@@ -67,7 +66,7 @@ def run(quick: bool, simulate: bool, cache: Path | None, out_dir: Path) -> dict:
               "build_or_load_s": build_s, "rows": rows}
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"spatial-plan-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}.json"
-    atomic_write_bytes(path, json.dumps(bench._clean(result), indent=1, allow_nan=False).encode())
+    atomic_write_bytes(path, json_bytes(result))
     for r in rows:
         target = f"  100 ms: {'met' if r['median'] <= r['limit_s'] else 'NOT met'}" if r["limit_s"] else ""
         extra = f"  max |omega_b| {r['max_omega_base']:.3g} rad/s" if "max_omega_base" in r else ""

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import shutil
 import sys
 import tempfile
@@ -41,7 +40,7 @@ from rlplan.backend import load_backend
 from rlplan.calls import Buffered
 from rlplan.coordinates import coordinate_names, mask_of
 from rlplan.functions import CHUNK_STEPS
-from rlplan.results import atomic_write_bytes
+from rlplan.results import atomic_write_bytes, json_bytes
 from rlplan.scenario import load_spatial_scenario
 
 #: the dependent joints of the measured step (phi2, phi9, phi10): the shoulder pitch of both arms
@@ -129,7 +128,7 @@ def run(quick: bool, cache: Path | None, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     path = out_dir / f"spatial-step-{stamp}.json"
-    atomic_write_bytes(path, json.dumps(bench._clean(result), indent=1, allow_nan=False).encode())
+    atomic_write_bytes(path, json_bytes(result))
     print(f"{'how':8} {'function':20} {'instructions':>12} {'median':>10} {'min':>10}  target")
     for r in rows:
         target = f"5 us: {'met' if r['median'] <= r['limit_s'] else 'NOT met'}" if r["limit_s"] else ""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import logging
 import os
 import platform
@@ -260,7 +259,7 @@ def cmd_reproduce(args) -> int:
     from .backend import load_backend
     from .figures import paper_figures
     from .pipeline import run_scenario, summary
-    from .results import atomic_write_bytes, save_plan
+    from .results import atomic_write_bytes, json_bytes, save_plan
     from .scenario import load_scenario
 
     out = Path(args.out)
@@ -284,7 +283,7 @@ def cmd_reproduce(args) -> int:
             paper_figures(out / "figures", backend=backend, runs=runs, progress=lambda msg: progress("figures", 1.0))
     finally:
         progress.close()
-    atomic_write_bytes(out / "summary.json", json.dumps(rows, indent=2).encode())
+    atomic_write_bytes(out / "summary.json", json_bytes(rows, indent=2))
     _print(args, _table(rows, SUMMARY_COLUMNS))
     paper = {"III-B": "reached; |w_b| O(1e-6)", "III-C": "singular at 62.1 s", "IV-A": "reached; arm 1 hits object",
              "IV-B": "reached, no collision; O(1e-5)", "IV-C": "Table III; O(1e-5)"}
@@ -388,7 +387,8 @@ def cmd_sweep(args) -> int:
                                          "run the same command again to resume") from None
     axes = figure_axes(sweep)
     figure = envelope_figure(run.rows, out / "envelope.png", *axes) if axes else None
-    _print(args, f"{len(run.rows)} cases: {run.computed} computed, {run.reused} already in {run.results}")
+    shared = f", {run.shared} the same plan as another case's (their strategy does not read the swept option)" if run.shared else ""
+    _print(args, f"{len(run.rows)} cases: {run.computed} computed, {run.reused} already in {run.results}{shared}")
     _print(args, "\n".join(strategy_summary(run.rows, sweep.strategies)))
     _print(args, f"table: {run.table}\nfigure: {figure or 'none (the figure shows one or two axes)'}")
     return EXIT_OK

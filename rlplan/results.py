@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import os
 import signal
 import tempfile
@@ -26,6 +27,31 @@ from .plan import Plan, SegmentRecord, Stop
 
 FORMAT = "rlplan-result/1"
 PLAN_ARRAYS = ("t", "q", "qdot", "qddot", "x_h", "xdot_h", "S", "S_J_g", "S_J_g_arms", "segment", "residual", "error")
+
+
+def json_safe(value):
+    """``value`` as strict JSON can hold it: NaN and infinities as null (JSON has no NaN, and
+    jq, JavaScript and most readers refuse Python's), numpy scalars and arrays and paths as Python."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def json_bytes(value, indent: int | None = 1) -> bytes:
+    """Strict JSON of ``value`` (``json_safe``), for files other programs read."""
+    return json.dumps(json_safe(value), indent=indent, allow_nan=False).encode()
 
 
 @contextlib.contextmanager

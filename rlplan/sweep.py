@@ -136,7 +136,8 @@ class Case:
 
     @property
     def key(self) -> str:
-        return case_key(self.base, self.assignments, self.strategy, self.after, self.contents, self.simulate)
+        return case_key(self.base, read_assignments(self.strategy, self.assignments), self.strategy, self.after, self.contents,
+                        self.simulate)
 
     def inputs(self) -> dict:
         return {**dict(self.assignments), "strategy": self.strategy}
@@ -159,8 +160,12 @@ class Sweep:
     backend: str = "auto"
     #: the axis field along which "optimal" cases start from their neighbour's optimum (None: each from C)
     chain: str | None = None
-    #: ``documents_hash`` of the base scenario's file and the paper's
+    #: ``documents_hash`` of the base scenario's file and the paper's (computed when not given)
     contents: str = ""
+
+    def __post_init__(self):
+        if not self.contents:  # a sweep made in code guards its rows against edited files too
+            object.__setattr__(self, "contents", documents_hash(self.reference))
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -189,6 +194,14 @@ class Sweep:
             for before, k in outward:  # each ``before`` is final when its successor is made
                 cases[k] = replace(cases[k], after=cases[before].key)
         return tuple(cases)
+
+
+def read_assignments(strategy: str, assignments: Iterable[tuple[str, object]]) -> tuple[tuple[str, object], ...]:
+    """The assignments a strategy's plan reads: only the optimal planner reads the ``[optimal]``
+    table, so the other strategies' cases along an ``optimal.*`` axis are one case, planned once."""
+    if strategy == "optimal":
+        return tuple(assignments)
+    return tuple((field, value) for field, value in assignments if not field.startswith("optimal."))
 
 
 def _canonical(value):
@@ -257,7 +270,7 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
         axes.append(axis)
     if chain is not None and chain not in {axis.field for axis in axes}:
         raise ScenarioError(chain_path, f"must be one of the swept fields ({', '.join(a.field for a in axes)}), got {chain!r}")
-    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain, contents=documents_hash(reference))
+    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain)
     _check_fields(sweep)
     _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
     return sweep
@@ -595,19 +608,23 @@ def table_rows(sweep: Sweep, done: Mapping[str, Mapping[str, str]]) -> list[dict
     """The finished rows of ``sweep``'s cases, sorted by the axis values and then the strategy order."""
     order = {name: k for k, name in enumerate(sweep.strategies)}
     cases = sorted(sweep.cases(), key=lambda c: (tuple(_sort_order(v) for _, v in c.assignments), order[c.strategy]))
-    return [dict(done[c.key]) for c in cases if c.key in done]
+    # a row shared by the cases of an axis the strategy does not read (``read_assignments``)
+    # holds the first one's value of that axis: each case shows its own
+    return [{**done[c.key], **{field: _cell(value) for field, value in c.assignments}} for c in cases if c.key in done]
 
 
 @dataclass(frozen=True)
 class SweepRun:
-    """What ``run_sweep`` did: where it wrote, the table's rows, how many cases it computed
-    and how many it found already done in results.csv."""
+    """What ``run_sweep`` did: where it wrote, the table's rows, how many cases it computed,
+    how many it found already done in results.csv, and how many took another case's row (a
+    strategy that does not read a swept ``optimal.*`` option: ``read_assignments``)."""
 
     results: Path
     table: Path
     rows: tuple[dict[str, str], ...]
     computed: int
     reused: int
+    shared: int = 0
 
 
 def _start_worker(threads: str) -> None:
@@ -645,7 +662,10 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     out_dir.mkdir(parents=True, exist_ok=True)
     results, columns = out_dir / RESULTS_NAME, sweep.columns
     done = read_results(results, columns)
-    cases = sweep.cases()
+    distinct: dict[str, Case] = {}  # the cases of one key (``read_assignments``) are planned once
+    for case in sweep.cases():
+        distinct.setdefault(case.key, case)
+    cases, shared = tuple(distinct.values()), len(sweep.cases()) - len(distinct)
     pending = [c for c in cases if c.key not in done]
     reused = len(cases) - len(pending)
     own = executor is None and bool(pending)
@@ -717,7 +737,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
                           f"first: {broken[0]}")
     rows = table_rows(sweep, done)
     table = write_table(out_dir / TABLE_NAME, columns, rows)
-    return SweepRun(results, table, tuple(rows), len(pending), reused)
+    return SweepRun(results, table, tuple(rows), len(pending), reused, shared)
 
 
 def _read_optimum(folder: Path, key: str | None) -> dict | None:

@@ -348,12 +348,16 @@ def test_reproduce_without_figures(long_runs, work):
     names = sorted(p.name for p in out.iterdir())
     cases = ("III-B", "III-C", "IV-A", "IV-B", "IV-C")
     assert names == sorted([f"{c}-plan.{ext}" for c in cases for ext in ("npz", "csv")] + ["summary.json"])
-    rows = json.loads((out / "summary.json").read_text())
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+
+    rows = json.loads((out / "summary.json").read_text(), parse_constant=refuse)  # strict JSON: jq reads it
     assert [r["case"] for r in rows] == [f"paper:{c}" for c in cases]
     status = {r["case"]: r["status"] for r in rows}
     assert status == {"paper:III-B": "ok", "paper:III-C": "singular", "paper:IV-A": "ok", "paper:IV-B": "ok", "paper:IV-C": "ok"}
     iii_c = rows[1]
     assert iii_c["duration_s"] == pytest.approx(62.1, abs=0.2)
+    assert iii_c["target_position_error_m"] is None  # it never reached the targets: NaN, written as null
     for case in cases:
         assert load_plan(out / f"{case}-plan.npz").status == status[f"paper:{case}"]
 

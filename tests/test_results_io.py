@@ -330,3 +330,14 @@ def test_an_interrupted_flush_leaves_the_earlier_file_intact(short_plan, singula
     monkeypatch.undo()
     assert listing(tmp_path) == before
     assert_same_plan(load_plan(path), short_plan)
+
+
+def test_json_for_other_programs_is_strict():
+    """NaN and infinities become null (JSON has none); numpy values become Python's."""
+    from rlplan.results import json_bytes
+
+    value = {"nan": float("nan"), "inf": np.float64(-np.inf), "array": np.array([1.0, np.nan]), "n": np.int64(3),
+             "flag": np.bool_(True), "nested": [(np.float32(0.5),)], "path": Path("a/b")}
+    text = json_bytes(value).decode()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in strict JSON")) == {
+        "nan": None, "inf": None, "array": [1.0, None], "n": 3, "flag": True, "nested": [[0.5]], "path": "a/b"}

@@ -499,6 +499,48 @@ def test_an_axis_can_set_an_optimal_option(monkeypatch):
     assert sorted(o.clearance for o in seen) == [0.05, 0.08] and {o.intervals for o in seen} == {12}
 
 
+def test_strategies_that_do_not_read_a_swept_option_plan_once(tmp_path, monkeypatch):
+    """Along an ``optimal.*`` axis only the "optimal" cases differ: the baseline's and A's cases
+    share one key each and are planned once; each table row shows its own axis value."""
+    import rlplan.optimal as optimal_module
+
+    def stub(*args, **kwargs):
+        raise ScenarioError("stub", "not solved")
+
+    monkeypatch.setattr(optimal_module, "optimize", stub)
+    text = TINY.replace('strategies = ["baseline", "A"]', 'strategies = ["baseline", "A", "optimal"]').replace(
+        'field = "object.spin_rate"\nvalues = [0.01, 0.02]', 'field = "optimal.clearance"\nvalues = [0.05, 0.08]').replace(
+        "values = [90.0, 120.0]", "values = [120.0]")
+    sweep = sweep_of(text)
+    keys = {(c.strategy, c.assignments[0][1]): c.key for c in sweep.cases()}
+    assert keys["baseline", 0.05] == keys["baseline", 0.08] and keys["A", 0.05] == keys["A", 0.08]
+    assert keys["optimal", 0.05] != keys["optimal", 0.08]
+    executor = CountingExecutor()
+    run = run_sweep(sweep, tmp_path, executor=executor, progress=False)
+    assert sorted(c.strategy for c in executor.submitted) == ["A", "baseline", "optimal", "optimal"]
+    assert (run.computed, run.reused, run.shared) == (4, 0, 2)
+    rows = table(run.table)
+    assert [(r["optimal.clearance"], r["strategy"]) for r in rows] == [
+        (c, k) for c in ("0.05", "0.08") for k in ("baseline", "A", "optimal")]
+    by = {(r["optimal.clearance"], r["strategy"]): r for r in rows}
+    for strategy in ("baseline", "A"):
+        same = [{k: v for k, v in by[c, strategy].items() if k != "optimal.clearance"} for c in ("0.05", "0.08")]
+        assert same[0] == same[1] and same[0]["status"] in ("ok", "singular")
+    assert by["0.05", "optimal"]["key"] != by["0.08", "optimal"]["key"]
+    assert len(read_results(run.results, sweep.columns)) == 4  # one line a key
+    again = CountingExecutor()
+    assert run_sweep(sweep, tmp_path, executor=again, progress=False).reused == 4 and not again.submitted
+
+
+def test_a_sweep_made_in_code_holds_its_files_contents():
+    """Without ``contents`` given, the sweep hashes its files itself: the stale-row guard holds."""
+    from rlplan.sweep import Axis, Sweep, documents_hash
+
+    sweep = Sweep("code", "paper:III-C", "paper:III-C", (Axis("object.spin_rate", (0.02,), "values"),), ("baseline",))
+    assert sweep.contents == documents_hash("paper:III-C") == sweep_of(TINY).contents
+    assert {case.contents for case in sweep.cases()} == {sweep.contents}
+
+
 def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, monkeypatch):
     """A pool whose worker died refuses new work: the sweep keeps the finished row and says
     which cases were lost and how many chained ones wait for them, instead of a raw traceback."""
