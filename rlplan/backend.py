@@ -207,7 +207,8 @@ def build_library(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path
     if loaded is not None:
         return folder, loaded, key
     cache_dir.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".build-{tag}-", dir=cache_dir))
+    remove_abandoned(cache_dir)
+    work = Path(tempfile.mkdtemp(prefix=f".build-{tag}-{os.getpid()}-", dir=cache_dir))
     try:
         source = generate_sources(functions, work, tag)
         library = work / f"lib{tag}.so"
@@ -233,6 +234,29 @@ def build_library(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path
     if loaded is None:
         raise BuildError(f"the library built in {folder} does not load")
     return folder, loaded, key
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # another user's process (or no such number): not ours to judge
+    return True
+
+
+def remove_abandoned(cache_dir: Path) -> list[Path]:
+    """Remove the build folders of processes that are gone: a build killed (SIGTERM, SIGKILL, a
+    lost machine) leaves its ``.build-<tag>-<pid>-*`` folder, which no ``finally`` removed. A
+    live process's build, and any folder not named by a process, is left alone."""
+    removed = []
+    for work in Path(cache_dir).glob(".build-*-*-*"):
+        pid = work.name.split("-")[-2]
+        if work.is_dir() and pid.isdecimal() and not _alive(int(pid)):
+            shutil.rmtree(work, ignore_errors=True)
+            removed.append(work)
+    return removed
 
 
 def _install(work: Path, folder: Path) -> None:

@@ -794,9 +794,9 @@ def close_capture(scenario: SpatialScenario, backend: Backend, times: np.ndarray
     return final, w_, w_dot_, float(np.abs(_capture_residual(final.x_h[-1], final.xdot_h[-1], target, h, k)).max())
 
 
-def capture_cli(args, make_backend, failure, exit_infeasible: int) -> int:
+def capture_cli(args, make_backend, failure, exit_infeasible: int, out) -> int:
     """``rlplan capture``: plan the capture, verify it in simulation (eq 13, PD), write the plan,
-    the simulation and the figures to ``--out``; exit non-zero with the binding constraints on failure."""
+    the simulation and the figures to the folder ``out``; exit non-zero with the binding constraints on failure."""
     from pathlib import Path
 
     from .results import save_arrays, save_plan
@@ -805,13 +805,13 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int) -> int:
     from .spatial_figures import spatial_figures
 
     scenario = load_spatial_scenario(args.scenario, overrides=tuple(args.set or ()))
-    backend = make_backend(scenario.robot.structure, args)
     options = CaptureOptions(max_time=args.max_time, objective=args.objective,
-                             **({"intervals": args.intervals} if args.intervals else {}))
+                             **({} if args.intervals is None else {"intervals": args.intervals}))
+    backend = make_backend(scenario.robot.structure, args)
     result = capture_plan(scenario, backend, options)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.name}: capture failed: {result.describe()}")
-    out = Path(args.out)
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metadata = {"scenario": scenario.name, "scenario_hash": scenario.hash, "backend": backend.kind}
     save_plan(result.plan, out / f"{scenario.name}-capture.npz", {**metadata, "capture": {

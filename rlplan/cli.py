@@ -130,9 +130,34 @@ def _metadata(scenario, backend) -> dict:
     }
 
 
+def writable(path: Path, flag: str = "--out", folder: bool = False) -> Path:
+    """``path``, once it is clear that a file (``folder``: a folder) can be written there:
+    checked before any work, so that a long solve is not lost to a bad name. ScenarioError
+    naming ``flag`` otherwise. Nothing is created."""
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise ScenarioError(flag, f"{path} is a file, not a folder")
+    if not folder and path.is_dir():
+        raise ScenarioError(flag, f"{path} is a folder: name a file in it")
+    existing = next(p for p in (path if folder else path.parent, *(path if folder else path.parent).parents) if p.exists())
+    if not existing.is_dir():
+        raise ScenarioError(flag, f"cannot make {path}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ScenarioError(flag, f"cannot write in {existing} (permission denied)")
+    return path
+
+
 def _out_paths(args, scenario, suffix: str) -> tuple[Path, Path]:
-    out = Path(args.out) if args.out else Path("results") / f"{scenario.label.replace(':', '_')}-{suffix}.npz"
-    return out, out.with_suffix(".csv")
+    """The result file and its CSV beside it, checked writable. The default name carries the
+    scenario's hash when ``--set`` changed it, so a variant's result does not replace the case's own."""
+    if args.out:
+        out = writable(args.out)
+        if out.suffix != ".npz":
+            raise ScenarioError("--out", f"must name a .npz file (its CSV is written beside it, as NAME.csv), got {args.out!r}")
+    else:
+        variant = f"-{scenario.hash[:8]}" if getattr(args, "set", None) else ""
+        out = Path("results") / f"{scenario.label.replace(':', '_')}{variant}-{suffix}.npz"
+    return writable(out), writable(out.with_suffix(".csv"))
 
 
 def _print(args, text: str) -> None:
@@ -150,7 +175,7 @@ def cmd_check(args) -> int:
     # the [optimal] table's values that are not the defaults, as the table writes them
     table, defaults = optimal_table(s.optimal), optimal_table(OptimalOptions())
     changed = ", ".join(f"{key} = {toml_literal(value)}" for key, value in table.items() if value != defaults[key])
-    print(f"{s.label}: valid. {len(s.robot.arms)} arms {s.robot.structure}, {len(s.segments)} segment(s), "
+    _print(args, f"{s.label}: valid. {len(s.robot.arms)} arms {s.robot.structure}, {len(s.segments)} segment(s), "
           f"{s.duration:g} s; start phi = {np.round(s.q0[3:], 4).tolist()}; hash {s.hash[:12]}"
           + (f"; optimal planner: {changed}" if changed else ""))
     return EXIT_OK
@@ -162,6 +187,7 @@ def cmd_plan(args) -> int:
     from .results import save_plan
 
     s = _scenario(args)
+    out, csv_path = _out_paths(args, s, "plan")
     backend = _backend(s.robot.structure, args)
     progress = Progress(args.quiet)
     try:
@@ -169,7 +195,6 @@ def cmd_plan(args) -> int:
                              progress=lambda f: progress("plan", f))
     finally:
         progress.close()
-    out, csv_path = _out_paths(args, s, "plan")
     save_plan(plan, out, _metadata(s, backend))
     _write_csv(csv_path, _plan_columns(plan, s.robot.structure))
     _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {plan.S.min():.4g}, "
@@ -200,11 +225,16 @@ def cmd_simulate(args) -> int:
 
     source = Path(args.source)
     if source.suffix == ".npz":
+        for flag, value in (("--set", args.set), ("--case", args.case)):
+            if value:
+                raise ScenarioError(flag, f"applies to a scenario, not to a plan file ({source} records its own); "
+                                          "set the tracking law and gains with --law, --kp and --kd")
         plan, s = load_plan(source), _scenario_of_plan(source)
     else:
         args.scenario = args.source
         s = _scenario(args)
         plan = None
+    out, csv_path = _out_paths(args, s, "sim")
     backend = _backend(s.robot.structure, args)
     progress = Progress(args.quiet)
     try:
@@ -217,7 +247,6 @@ def cmd_simulate(args) -> int:
         sim = simulate_plan(backend, s.robot.parameters(), plan, options, progress=lambda f: progress("simulate", f))
     finally:
         progress.close()
-    out, csv_path = _out_paths(args, s, "sim")
     arrays = {k: getattr(sim, k) for k in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
     save_arrays(out, "simulation", arrays, {**_metadata(s, backend), "law": sim.law, "metrics": sim.metrics.as_dict()})
     _write_csv(csv_path, _sim_columns(sim))
@@ -226,6 +255,9 @@ def cmd_simulate(args) -> int:
                  f"{max(m.momentum_change):.3e}, end-effector error {max(m.ee_position_error):.3e} m, "
                  f"peak torque {max(m.peak_torque):.4g} N m; wrote {out}")
     _print_limits(args, f"{s.label} ({sim.law})", limit_uses(s.robot, sim.t, sim.v[:, BASE_DOF:], sim.tau))
+    if not plan.ok:  # as ``rlplan plan`` says of the same plan
+        raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()} (the simulation of the plan "
+                                      f"up to there is in {out})")
     return EXIT_OK
 
 
@@ -262,7 +294,7 @@ def cmd_reproduce(args) -> int:
     from .results import atomic_write_bytes, json_bytes, save_plan
     from .scenario import load_scenario
 
-    out = Path(args.out)
+    out = writable(args.out, folder=True)
     cases = ("III-B", "III-C", "IV-A", "IV-B", "IV-C")
     first = load_scenario("paper:III-B")
     started = time.perf_counter()
@@ -300,6 +332,7 @@ def cmd_reproduce(args) -> int:
 def cmd_figures(args) -> int:
     from .figures import paper_figures
 
+    writable(args.out, folder=True)
     progress = Progress(args.quiet)
     try:
         paths = paper_figures(Path(args.out), backend_prefer=args.backend, progress=lambda msg: progress("figures", 1.0))
@@ -313,8 +346,11 @@ def cmd_animate(args) -> int:
     from .figures import animate_plan
     from .results import load_plan
 
+    if args.frames < 2:
+        raise ScenarioError("--frames", f"must be at least 2, got {args.frames}")
     source = Path(args.plan)
     plan, s = load_plan(source), _scenario_of_plan(source)
+    writable(args.out)
     path = animate_plan(plan, s, _backend(s.robot.structure, args), Path(args.out), frames=args.frames)
     _print(args, f"wrote {path}")
     return EXIT_OK
@@ -347,6 +383,10 @@ def cmd_info(args) -> int:
 def cmd_bench(args) -> int:
     from .benchmark import run_benchmarks
 
+    if args.backend != "auto":
+        raise ScenarioError("--backend", "the benchmarks measure the compiled and the in-process functions side by side: "
+                                         "they take no --backend")
+
     run_benchmarks(quick=args.quick, out_dir=Path(args.out), quiet=args.quiet)
     return EXIT_OK
 
@@ -354,13 +394,16 @@ def cmd_bench(args) -> int:
 def cmd_optimize(args) -> int:
     from .optimal import optimize_cli
 
-    return optimize_cli(args, _scenario(args), _backend, _metadata, _Failure, EXIT_INFEASIBLE)
+    s = _scenario(args)
+    out, csv_path = _out_paths(args, s, "optimal")
+    return optimize_cli(args, s, _backend, _metadata, _Failure, EXIT_INFEASIBLE, out,
+                        lambda plan: _write_csv(csv_path, _plan_columns(plan, s.robot.structure)))
 
 
 def cmd_capture(args) -> int:
     from .capture import capture_cli
 
-    return capture_cli(args, _backend, _Failure, EXIT_INFEASIBLE)
+    return capture_cli(args, _backend, _Failure, EXIT_INFEASIBLE, writable(args.out, folder=True))
 
 
 def cmd_sweep(args) -> int:
@@ -368,7 +411,7 @@ def cmd_sweep(args) -> int:
     from .sweep import dask_executor, envelope_figure, figure_axes, load_sweep, run_sweep, strategy_summary
 
     sweep = load_sweep(args.sweep, strategies=args.strategies, backend=args.backend, chain=args.chain)
-    out = Path(args.out) if args.out else Path("results") / sweep.label
+    out = writable(Path(args.out) if args.out else Path("results") / sweep.label, folder=True)
     if args.workers < 1:
         raise ScenarioError("--workers", f"must be at least 1, got {args.workers}")
     progress = not args.quiet and sys.stderr.isatty()
@@ -420,10 +463,17 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="plan file (.npz); default results/<case>-plan.npz")
     p.set_defaults(run=cmd_plan)
     p = sub.add_parser("simulate", parents=[common], help="simulate a plan file or a scenario under tracking control")
-    p.add_argument("source", help="a plan file (.npz) or a scenario")
-    p.add_argument("--case"), p.add_argument("--set", action="append", metavar="PATH=VALUE")
-    p.add_argument("--law", choices=("pd", "computed_torque", "none"))
-    p.add_argument("--kp", type=float), p.add_argument("--kd", type=float)
+    p.add_argument("source", help="a plan file (.npz; its scenario is recorded in it) or a scenario (planned first)")
+    p.add_argument("--case", help="the case to use from a scenario file with several (not with a plan file)")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE",
+                   help="override a scenario field, e.g. object.spin_rate=0.03 (not with a plan file)")
+    p.add_argument("--law", choices=("pd", "computed_torque", "none"),
+                   help="tracking law (default: the scenario's control.law): pd, eq 13; computed_torque, inverse dynamics with "
+                        "eq 13 on the error; none, zero joint torque (the arms coast)")
+    p.add_argument("--kp", type=float, help="proportional gain (default: the scenario's control.kp; N m/rad for pd, 1/s² for "
+                                            "computed_torque)")
+    p.add_argument("--kd", type=float, help="derivative gain (default: the scenario's control.kd; N m s/rad for pd, 1/s for "
+                                            "computed_torque)")
     p.add_argument("--out", help="simulation file (.npz); default results/<case>-sim.npz")
     p.set_defaults(run=cmd_simulate)
     p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
@@ -495,9 +545,18 @@ def parser() -> argparse.ArgumentParser:
     return top
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line naming rlplan, not Python's two with a source line."""
+    print(f"rlplan: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
     args = parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    shown = warnings.showwarning
+    warnings.showwarning = _warning_line
     try:
         return args.run(args)
     except _Failure as exc:
@@ -522,6 +581,8 @@ def main(argv: list[str] | None = None) -> int:
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"rlplan: cannot read or write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -942,6 +942,18 @@ def _backed_off(P: np.ndarray, structure, contacts) -> np.ndarray:
     return P
 
 
+def final_intervals(options: OptimalOptions, duration: float) -> int:
+    """The intervals of the closing task-level window (``final``, else one) over ``duration``
+    seconds; ScenarioError unless a whole number of them, fewer than all."""
+    N = options.intervals
+    h = duration / N
+    count = 1 if options.final is None else round(options.final / h)
+    if not 1 <= count < N or (options.final is not None and abs(count * h - options.final) > 1e-9 * duration):
+        raise ScenarioError("optimal.final", f"must be a whole number of intervals ({h:g} s each) shorter than the duration "
+                                             f"({duration:g} s), got {options.final!r}")
+    return count
+
+
 def check_turning(structure: tuple[int, ...], angular: tuple[int, ...]) -> None:
     """ScenarioError unless the hands ``angular`` (``capture_angular_velocity``) are arms of
     ``structure`` that a reactionless plan can all turn at capture: beside every hand's
@@ -1047,10 +1059,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     n = sum(structure)
     T, N = scenario.duration, options.intervals
     h = T / N
-    final_intervals = 1 if options.final is None else round(options.final / h)
-    if not 1 <= final_intervals < N or (options.final is not None and abs(final_intervals * h - options.final) > 1e-9 * T):
-        raise ScenarioError("optimal.final", f"must be a whole number of intervals ({h:g} s each) shorter than the duration "
-                                             f"({T:g} s), got {options.final!r}")
+    closing = final_intervals(options, T)
     angular = options.capture_angular_velocity
     check_turning(structure, angular)
     # the dependent joint: where |Htilde_bm| is largest at the start, so its entry stays far from zero
@@ -1101,7 +1110,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     rounds: list[_Round] = []
     dense = jumps = False
     for attempt in range(1 + REFINEMENTS):
-        nlp = _nlp(structure, N, final_intervals, dense, options.J_margin_path is not None, target is not None, limited, jumps,
+        nlp = _nlp(structure, N, closing, dense, options.J_margin_path is not None, target is not None, limited, jumps,
                    angular)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
@@ -1109,7 +1118,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                               refine=attempt > 0 or from_optimum)
         if solved.success:
             Y, A = _split(solved.x, n, N)
-            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - final_intervals, angular)
+            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - closing, angular)
             c = clearances(plan, scenario, backend)
             uses = plan_limit_uses(backend, scenario.robot, plan) if plan.ok else ()
             solved = replace(solved, plan=plan, clearances=c, limits=uses,
@@ -1158,7 +1167,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     violation = float(max(np.max(np.maximum(lbg - g, 0), initial=0), np.max(np.maximum(g - ubg, 0), initial=0)))
     t = _transcription(structure)
     rates = [np.asarray(v).T for v in t.rate.map(N + 1)(Y[:, :n].T, Y[:, n:].T, A.T, chosen.P)]
-    energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - final_intervals)[4]).sum())
+    energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - closing)[4]).sum())
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
                   cost=energy, iterations=iteration_count, solve_seconds=sum(r.seconds for r in rounds),
                   setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
@@ -1436,8 +1445,9 @@ def _arm_angles(values: list[str], arms: int, flag: str) -> dict[int, float]:
     return out
 
 
-def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible) -> int:
-    """``rlplan optimize``: solve, verify, save; exit non-zero with the binding constraints on failure."""
+def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible, out, write_csv) -> int:
+    """``rlplan optimize``: solve, verify, save the plan to ``out`` (and ``write_csv(plan)`` its
+    CSV); exit non-zero with the binding constraints on failure."""
     from pathlib import Path
 
     from .results import plan_metadata, save_plan
@@ -1473,12 +1483,12 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")
-    out = Path(args.out) if args.out else Path("results") / f"{scenario.label.replace(':', '_')}-optimal.npz"
     save_plan(result.plan, out, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
         "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
         "options": optimal_table(options)}})
+    csv_path = write_csv(result.plan)
     if not args.quiet:
-        print(f"{scenario.label}: {result.describe()}; wrote {out}")
+        print(f"{scenario.label}: {result.describe()}; wrote {out} and {csv_path}")
     return 0

@@ -74,19 +74,22 @@ def _interrupts_deferred():
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with _interrupts_deferred():
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with _interrupts_deferred():
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            try:
+                with os.fdopen(fd, "wb") as handle:
+                    handle.write(data)
+                    handle.flush()
+                    os.fsync(handle.fileno())
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, path)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
+    except OSError as exc:  # the user's path, not the temporary file's, is what the message must name
+        raise type(exc)(exc.errno, exc.strerror, str(path)) from None
     return path
 
 
@@ -107,6 +110,9 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
     path = Path(path)
     try:
         with open(path, "rb") as handle:
+            if handle.read(4) != b"PK\x03\x04":  # not a zip archive: numpy would advise unpickling it
+                raise ResultFileError(f"{path}: not an rlplan result (not an .npz archive)")
+            handle.seek(0)
             data = np.load(handle, allow_pickle=False)
             if not isinstance(data, np.lib.npyio.NpzFile):
                 raise ResultFileError(f"{path}: not an rlplan result (a single array, not an archive)")

@@ -348,6 +348,9 @@ def _xi_function(table, names: tuple[str, ...], duration: float, path: str):
     if not t:
         return None
     coefficients = {names.index(k): _vector(v if isinstance(v, list) else [v], f"{path}.{k}") for k, v in t.items()}
+    for k, v in t.items():
+        if isinstance(v, list) and not v:
+            raise ScenarioError(f"{path}.{k}", "must be a number or a non-empty list of polynomial coefficients, got []")
 
     def xi_dot(time: np.ndarray) -> np.ndarray:
         s = np.asarray(time) / duration
@@ -486,13 +489,13 @@ def _arm_list(listed, arms: int, path: str) -> tuple[int, ...]:
     return tuple(out)
 
 
-def optimal_options(table, structure: tuple[int, ...]) -> OptimalOptions:
+def optimal_options(table, structure: tuple[int, ...], duration: float | None = None) -> OptimalOptions:
     """The optimal planner's options (``rlplan.optimal.OptimalOptions``) from an ``[optimal]``
     table. Its keys are the fields' names; arms are numbered from 1, as ee1 is
     (``orientation = { 2 = 0.3 }`` in rad, ``capture_angular_velocity = [2]``); TOML has no null,
     so ``pd_base_rate = false`` imposes no PD bound (and ``final``, ``J_margin_path`` false are
-    their defaults, None)."""
-    from .optimal import OptimalOptions, check_turning  # that module reads scenarios: imported when used
+    their defaults, None). With the scenario's ``duration``, ``final`` is checked against it too."""
+    from .optimal import OptimalOptions, check_turning, final_intervals  # that module reads scenarios: imported when used
 
     path = "optimal"  # the name OptimalOptions' own errors give
     values = dict(_check_keys(table, path, OPTIMAL_KEYS))
@@ -513,6 +516,8 @@ def optimal_options(table, structure: tuple[int, ...]) -> OptimalOptions:
                                                        f"{path}.capture_angular_velocity")
     options = OptimalOptions(**values)
     check_turning(structure, options.capture_angular_velocity)
+    if duration is not None:
+        final_intervals(options, duration)
     return options
 
 
@@ -570,17 +575,28 @@ def apply_override(document: dict, assignment: str) -> dict:
             raise ScenarioError(path, f"cannot read the path part {piece!r}")
         parts += [n if n else int(i) for n, i in tokens]
     out = copy.deepcopy(document)
-    node = out
+    node, walked = out, ""
+
+    def step_into(node, here):
+        # a list takes [k], a table takes names: anything else is a path into what is not there
+        if isinstance(here, int) and not isinstance(node, list):
+            raise ScenarioError(path, f"{walked or 'the document'} is {_kind(node)}, not a list: it has no [{here}]")
+        if isinstance(here, str) and not isinstance(node, dict):
+            raise ScenarioError(path, f"{walked} is {_kind(node)}, not a table: it has no key {here!r}")
+        if isinstance(here, int) and not -len(node) <= here < len(node):
+            raise ScenarioError(path, f"{walked} has {len(node)} entr{'y' if len(node) == 1 else 'ies'}: [{here}] does not exist")
+
     for here, nxt in zip(parts, parts[1:]):
-        try:
-            node = node[here] if isinstance(here, int) else node.setdefault(here, [] if isinstance(nxt, int) else {})
-        except (IndexError, TypeError, AttributeError):
-            raise ScenarioError(path, f"{here!r} does not exist") from None
-    try:
-        node[parts[-1]] = value
-    except (IndexError, TypeError):
-        raise ScenarioError(path, f"{parts[-1]!r} does not exist") from None
+        step_into(node, here)
+        node = node[here] if isinstance(here, int) else node.setdefault(here, [] if isinstance(nxt, int) else {})
+        walked += f"[{here}]" if isinstance(here, int) else f"{'.' if walked else ''}{here}"
+    step_into(node, parts[-1])
+    node[parts[-1]] = value
     return out
+
+
+def _kind(value) -> str:
+    return "a table" if isinstance(value, dict) else "a list" if isinstance(value, list) else f"the value {value!r}"
 
 
 def read_document(source: str | Path, builtin: tuple[str, ...] = BUILTIN) -> tuple[dict, str]:
@@ -655,14 +671,56 @@ def build_scenario(resolved: dict) -> Scenario:
     planner = _planner(t.get("planner", {}))
     for i, segment in enumerate(segments):
         validate_segment(segment, robot.structure, planner, f"segments[{i}]")
+        _check_capture(t["segments"][i], segment, len(robot.arms), f"segments[{i}]")
+    if obj is not None and any(isinstance(s, Mapping) and s.get("capture") for s in t["segments"]):
+        _check_reach(robot, base_pose, obj)
     return Scenario(
         name=_string(t.get("name", "scenario"), "name"),
         case=_string(t.get("case", ""), "case"),
         description=_string(t.get("description", ""), "description"),
         robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
         planner=planner, control=_control(t.get("control", {})),
-        resolved=resolved, hash=scenario_hash(resolved), optimal=optimal_options(t.get("optimal", {}), robot.structure),
+        resolved=resolved, hash=scenario_hash(resolved),
+        optimal=optimal_options(t.get("optimal", {}), robot.structure, sum(segment.duration for segment in segments)),
     )
+
+
+def _check_capture(table: Mapping, segment: SegmentSpec, arms: int, path: str) -> None:
+    """A capture coordinate that is not independent would be left to the reaction rows, silently:
+    the hand would end wherever they take it, not at the grapple point."""
+    if table.get("capture"):
+        for k in range(arms):
+            missing = [f"ee{k + 1}.{c}" for c in ("x", "y") if f"ee{k + 1}.{c}" not in segment.independent]
+            if missing:
+                raise ScenarioError(f"{path}.capture", f"puts every hand at its grapple point, so {' and '.join(missing)} "
+                                                       f"must be in {path}.independent")
+    if table.get("capture_orientation") and not any(f"ee{k + 1}.theta" in segment.independent for k in range(arms)):
+        raise ScenarioError(f"{path}.capture_orientation", "turns the hands whose angle is independent with the object: "
+                                                           f"none is in {path}.independent")
+
+
+def _check_reach(robot: Robot, base_pose, obj: ObjectSpec) -> None:
+    """Each grapple point within its arm's reach of where the mount can be at capture: the
+    planners are reactionless, so the base keeps its attitude, and with the momentum zero the
+    system's centre of mass stays put, so the base moves by Σ m_i Δρ_i / M at most (ρ_i: link
+    i's centre of mass from the base's, |Δρ_i| ≤ 2 × its distance along the arm from the
+    mount). A point beyond that cannot be reached by any plan."""
+    total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
+    travel = 0.0
+    for arm in robot.arms:
+        along = 0.0
+        for link in arm.links:
+            travel += 2 * link.mass * (along + link.com) / total
+            along += link.length
+    x, y, theta = base_pose
+    for k, arm in enumerate(robot.arms):
+        mx = x + math.cos(theta) * arm.mount[0] - math.sin(theta) * arm.mount[1]
+        my = y + math.sin(theta) * arm.mount[0] + math.cos(theta) * arm.mount[1]
+        distance = math.hypot(obj.grapple[k][0] - mx, obj.grapple[k][1] - my)
+        reach = sum(link.length for link in arm.links)
+        if distance > reach + travel:
+            raise ScenarioError(f"object.grapple[{k}]", f"is {distance:.3g} m from arm {k + 1}'s mount at the start: beyond its reach "
+                                                        f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
 
 
 def load_scenario(reference: str | Path, case: str | None = None, overrides: tuple[str, ...] = ()) -> Scenario:

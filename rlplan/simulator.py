@@ -202,6 +202,10 @@ def _pass(backend: Backend, y0, t_nodes, m, reference, C, progress=None):
 #: explicit method's stability limit (stiff PD gains on light links: kd / inertia of 1e3 1/s
 #: and more), where the h^5 law says nothing; such intervals get this many times more steps
 DIVERGED_ERROR, DIVERGED_FACTOR = 1.0, 16
+#: the most integration steps one pass may take: about a minute and a few hundred MB here
+#: (17 µs a step). Gains stiff past the explicit method's reach would refine without end
+#: (III-B at kp 1e9 asked for 49 million steps and 11 GB); at kp 1e6 III-B takes 297,000
+MAX_STEPS = 2_000_000
 
 
 def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C, progress=None):
@@ -222,6 +226,11 @@ def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C
         diverged = e > DIVERGED_ERROR
         ratio = (np.where(diverged, options.tolerance, e) / options.tolerance) ** (1 / DOPRI5.order)
         m[over] *= np.where(diverged, DIVERGED_FACTOR, 2 ** np.maximum(1, np.ceil(np.log2(1.2 * ratio))).astype(int))
+        if m.sum() > MAX_STEPS:
+            raise ScenarioError("control", f"the simulation would take {int(m.sum()):,} steps ({int(m.max())} in a plan interval), "
+                                           f"over its budget of {MAX_STEPS:,}: the gains (kp {options.kp:g}, kd {options.kd:g}) "
+                                           "are too stiff for the explicit integrator; lower them"
+                                           + (", or use computed_torque" if options.law == "pd" else ""))
     if not np.all(np.isfinite(err)):
         raise PlanError(f"the simulation diverged (non-finite state) at up to {int(m.max())} steps per plan interval; "
                         "check the gains and the plan, or raise simulation.substeps")

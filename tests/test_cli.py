@@ -569,3 +569,95 @@ def test_codegen_to_an_unwritable_out_path_is_a_one_line_failure(env, blocker):
     result = rlplan(env, "codegen", "--structure", "1", "--out", blocker)
     line = failure_line(result, result.returncode if result.returncode in (2, 5) else 2)
     assert str(blocker) in line
+
+
+# ---------------------------------------------------------------- outputs checked before any work
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Any model load fails the test: a refused output path must be refused before it."""
+    import rlplan.backend
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("work started before the output path was checked")
+
+    monkeypatch.setattr(rlplan.backend, "load_backend", refuse)
+
+
+@pytest.mark.parametrize("command, why", [
+    (("plan", "paper:III-B", "--out", "{folder}"), "is a folder"),
+    (("plan", "paper:III-B", "--out", "{folder}/same.csv"), "must name a .npz file"),
+    (("plan", "paper:III-B", "--out", "{folder}/no-suffix"), "must name a .npz file"),
+    (("plan", "paper:III-B", "--out", "{file}/plan.npz"), "is a file, not a folder"),
+    (("simulate", "paper:III-B", "--out", "{folder}"), "is a folder"),
+    (("optimize", "paper:III-C", "--out", "{folder}"), "is a folder"),
+    (("capture", "--out", "{file}"), "is a file, not a folder"),
+    (("reproduce", "--out", "{file}"), "is a file, not a folder"),
+    (("figures", "--out", "{file}/figures"), "is a file, not a folder"),
+    (("sweep", "sweep-iii-c", "--out", "{file}"), "is a file, not a folder"),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(capsys, tmp_path, no_work, command, why):
+    """A solve of minutes is not lost to a bad --out, and the message names the user's path."""
+    folder, file = tmp_path / "existing-folder", tmp_path / "existing-file"
+    folder.mkdir()
+    file.write_text("kept")
+    args = [a.format(folder=folder, file=file) for a in command]
+    line = failure_line(run_main(capsys, *args), 2)
+    assert line.startswith("rlplan: --out: ") and why in line and args[-1].split("/")[-1] in line, line
+    assert file.read_text() == "kept" and list(folder.iterdir()) == []
+
+
+def test_a_variant_s_default_name_carries_its_hash_so_the_case_s_own_result_stays(capsys, tmp_path, monkeypatch, cache_dir):
+    """``rlplan plan CASE --set ...`` and then ``rlplan plan CASE``: two files, not one replaced."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+    assert_ok(run_main(capsys, "plan", "paper:III-B", "--set", "segments[0].duration=2.0", "--quiet"))
+    assert_ok(run_main(capsys, "plan", "paper:III-B", "--quiet"))
+    variant = load_scenario("paper:III-B", overrides=("segments[0].duration=2.0",))
+    names = sorted(p.name for p in (tmp_path / "results").iterdir())
+    assert names == sorted([f"paper_III-B-{variant.hash[:8]}-plan.npz", f"paper_III-B-{variant.hash[:8]}-plan.csv",
+                            "paper_III-B-plan.npz", "paper_III-B-plan.csv"])
+    assert load_plan(tmp_path / "results" / f"paper_III-B-{variant.hash[:8]}-plan.npz").t[-1] == pytest.approx(2.0)
+
+
+def test_simulate_refuses_scenario_flags_with_a_plan_file(capsys, plan_file, no_work):
+    for flag, value in (("--set", "control.kp=100"), ("--case", "III-C")):
+        line = failure_line(run_main(capsys, "simulate", plan_file, flag, value, "--out", plan_file.parent / "x.npz"), 2)
+        assert line.startswith(f"rlplan: {flag}: applies to a scenario, not to a plan file") and "--kp" in line
+
+
+def test_simulating_a_scenario_whose_plan_stops_says_so_as_plan_does(capsys, tmp_path, monkeypatch, cache_dir):
+    monkeypatch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+    out = tmp_path / "iii-c-sim.npz"
+    line = failure_line(run_main(capsys, "simulate", "paper:III-C", "--out", out, "--quiet"), 3)
+    assert "the plan stopped: singular at t = 62.0" in line and str(out) in line
+    assert load_arrays(out, "simulation")[0]["t"][-1] == pytest.approx(62.1, abs=0.05)
+
+
+def test_small_flags_are_checked(capsys, no_work, plan_file):
+    assert run_main(capsys, "check", "paper:III-B", "--quiet").stdout == ""
+    assert "valid" in run_main(capsys, "check", "paper:III-B").stdout
+    line = failure_line(run_main(capsys, "bench", "--quick", "--backend", "casadi"), 2)
+    assert line.startswith("rlplan: --backend: ")
+    line = failure_line(run_main(capsys, "animate", plan_file, "--frames", "1", "--out", plan_file.parent / "a.gif"), 2)
+    assert line == "rlplan: --frames: must be at least 2, got 1"
+    line = failure_line(run_main(capsys, "capture", "--intervals", "0", "--out", plan_file.parent / "capture"), 2)
+    assert line.startswith("rlplan: capture.intervals: ")
+
+
+def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
+    import warnings
+
+    import rlplan.cli as cli
+    from rlplan.backend import BackendWarning
+
+    def warn(args):
+        warnings.warn("no C compiler found: the model is evaluated in process", BackendWarning, stacklevel=2)
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_info", warn)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        result = run_main(capsys, "info")
+    assert result.returncode == 0
+    assert result.stderr == "rlplan: warning: no C compiler found: the model is evaluated in process\n"

@@ -9,6 +9,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -388,6 +389,29 @@ def test_build_library_raises_build_error_when_the_compiler_fails(tmp_path):
     with pytest.raises(BuildError, match="internal compiler error"):
         build_library(STRUCTURE, tmp_path / "cache", str(fake))
     assert entries(tmp_path / "cache") == []
+
+
+def test_a_killed_build_s_folder_is_removed_by_the_next_build(tmp_path):
+    """A build stopped by SIGTERM leaves its work folder (no ``finally`` runs): the next build in
+    that cache removes it, but not a live process's, nor a folder no process names."""
+    cache = tmp_path / "cache"
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+    dead = cache / f".build-{structure_tag(STRUCTURE)}-{gone}-abc_123"
+    live = cache / f".build-{structure_tag(STRUCTURE)}-{os.getpid()}-def_456"
+    unnamed = cache / f".build-{structure_tag(STRUCTURE)}-ghi_789"
+    for folder in (dead, live, unnamed):
+        (folder / "src").mkdir(parents=True)
+    killed = subprocess.run([sys.executable, "-c", "import os, signal, sys; sys.path.insert(0, sys.argv[1]); "
+                             "from rlplan.backend import build_library, find_compiler; import rlplan.backend as b; "
+                             "b._compile = lambda *a: os.kill(os.getpid(), signal.SIGTERM); "
+                             f"build_library({STRUCTURE!r}, __import__('pathlib').Path(sys.argv[2]), find_compiler())",
+                             str(Path(__file__).resolve().parent.parent), str(cache)], capture_output=True, text=True)
+    assert killed.returncode == -signal.SIGTERM, killed.stderr
+    assert not dead.exists()  # that build removed the dead process's folder before starting its own
+    (left,) = [p for p in cache.glob(".build-*") if p not in (live, unnamed)]  # the killed build's own
+    assert left.name.startswith(f".build-{structure_tag(STRUCTURE)}-") and (left / f"{structure_tag(STRUCTURE)}.c").exists()
+    assert backend_module.remove_abandoned(cache) == [left]
+    assert live.is_dir() and unnamed.is_dir() and not left.exists()
 
 
 # ---------------------------------------------------------------- the generated C on its own

@@ -277,9 +277,11 @@ def test_a_file_that_is_not_a_result_is_refused(tmp_path, foreign):
     FOREIGN[foreign](path)
     with pytest.raises(ResultFileError) as info:
         load_plan(path)
-    assert str(path) in str(info.value)
+    assert str(path) in str(info.value) and "pickle" not in str(info.value)  # numpy's advice to unpickle is not passed on
     if foreign == "missing":
         assert "no such file" in str(info.value)
+    if foreign in ("empty", "text", "json", "npy-not-npz"):
+        assert "not an .npz archive" in str(info.value)
 
 
 # ---------------------------------------------------------------- interrupted writes

@@ -666,6 +666,15 @@ IMPOSSIBLE = [
     ("coordinate-listed-twice", "IV-A", _set(("segments", 0, "independent", 3), "ee1.x"), "segments[0].independent"),
     ("end-of-a-dependent-coordinate", "IV-A", _set(("segments", 0, "end"), {"ee1.theta": 0.0}), "segments[0].end.ee1.theta"),
     ("task-level-without-three-link-arms", "III-B", _two_link_arms_task_level, "segments[0].level"),
+    # a capture the plan could only pretend to: the hand's coordinates left to the reaction rows
+    ("capture-of-a-dependent-hand", "III-B", _set(("segments", 0, "independent"), ["ee1.x", "ee1.y", "ee2.theta"]),
+     "segments[0].capture"),
+    ("capture-orientation-without-an-angle", "IV-A", _set(("segments", 0, "capture_orientation"), True),
+     "segments[0].capture_orientation"),
+    ("xi-dot-without-coefficients", "IV-A", _set(("segments", 0, "xi_dot"), {"ee1.theta": []}), "segments[0].xi_dot.ee1.theta"),
+    ("grapple-point-out-of-reach", "III-B", _set(("object", "grapple", 0), [50.0, 50.0]), "object.grapple[0]"),
+    ("grapple-point-just-out-of-reach", "III-B", _set(("object", "grapple", 1), [3.4, -0.5]), "object.grapple[1]"),  # 3.32 m
+    ("optimal-final-not-whole-intervals", "III-C", _set(("optimal",), {"final": 5.0}), "optimal.final"),
 ]
 
 
@@ -701,3 +710,18 @@ def test_impossible_scenarios_are_refused_by_load_scenario_and_overrides():
     with pytest.raises(ScenarioError) as info:
         load_scenario("paper:III-B", overrides=("robot..mass=1",))
     assert info.value.field
+
+
+@pytest.mark.parametrize("override, field, message", [
+    ("object[0].x=1", "object[0].x", "object is a table, not a list: it has no [0]"),
+    ("object[1]=1", "object[1]", "object is a table, not a list: it has no [1]"),
+    ("object.spin_rate.x=1", "object.spin_rate.x", "object.spin_rate is the value 0.0, not a table: it has no key 'x'"),
+    ("segments[5].duration=3", "segments[5].duration", "segments has 1 entry: [5] does not exist"),
+    ("segments[0].independent[9]=1", "segments[0].independent[9]", "segments[0].independent has 5 entries: [9] does not exist"),
+    ("segments.duration=3", "segments.duration", "segments is a list, not a table: it has no key 'duration'"),
+])
+def test_an_override_into_what_is_not_there_names_the_path(override, field, message):
+    """Not a KeyError or an AttributeError from inside the parser: the path, and what it ran into."""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper:III-B", overrides=(override,))
+    assert info.value.field == field and str(info.value) == f"{field}: {message}"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import random_state
-from rlplan.errors import PlanError
+from rlplan.errors import PlanError, ScenarioError
 from rlplan.planner import plan_segments
 from rlplan.simulator import DIVERGED_FACTOR, SimulationOptions, hermite, simulate_free, simulate_plan
 
@@ -138,3 +138,26 @@ def test_a_diverging_step_is_refined_and_a_run_that_still_diverges_says_so(paper
     options = SimulationOptions(law="pd", kp=0.0, kd=1e9, max_refinements=1)
     with pytest.raises(PlanError, match=f"diverged .* up to {DIVERGED_FACTOR} steps per plan interval"):
         simulate_free(paper_backend, paper.robot.parameters(), q0, v0, duration=0.1, dt=0.01, options=options)
+
+
+def test_gains_too_stiff_for_any_step_budget_are_refused_before_the_memory_runs_out(paper, paper_backend, monkeypatch):
+    """kp 1e9 on III-B would refine to 49 million steps (11 GB): the pass that would exceed
+    MAX_STEPS is not started, and the error names the gains. The budget is lowered here so the
+    refusal comes after the first refinement instead of the fourth."""
+    import rlplan.simulator as simulator
+
+    monkeypatch.setattr(simulator, "MAX_STEPS", 50_000)
+    q0, v0 = random_state(paper.robot, 4, speed=0.3)
+    started = []
+    passed = simulator._pass
+
+    def counted(backend, y0, t_nodes, m, *args, **kwargs):
+        started.append(int(m.sum()))
+        return passed(backend, y0, t_nodes, m, *args, **kwargs)
+
+    monkeypatch.setattr(simulator, "_pass", counted)
+    with pytest.raises(ScenarioError, match=r"control: the simulation would take 160,000 steps \(16 in a plan interval\), over its budget "
+                                            r"of 50,000: the gains \(kp 0, kd 1e\+09\) are too stiff.*computed_torque"):
+        simulate_free(paper_backend, paper.robot.parameters(), q0, v0, duration=100.0, dt=0.01,
+                      options=SimulationOptions(law="pd", kp=0.0, kd=1e9))
+    assert started == [10_000]  # the refused pass never ran
