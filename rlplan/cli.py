@@ -169,8 +169,18 @@ def _print(args, text: str) -> None:
 
 def cmd_check(args) -> int:
     from .optimal import OptimalOptions
-    from .scenario import optimal_table, toml_literal
+    from .scenario import (BUILTIN, SPATIAL_BUILTIN, _robot_kind, load_spatial_scenario, optimal_table, read_document,
+                           split_reference, toml_literal)
 
+    source = split_reference(args.scenario)[0]
+    if source in SPATIAL_BUILTIN or (source not in BUILTIN and Path(source).is_file()
+                                     and _robot_kind(read_document(source)[0].get("robot")) == "spatial"):
+        if args.case:
+            raise ScenarioError("--case", "a spatial scenario has no cases")
+        spatial = load_spatial_scenario(args.scenario, overrides=tuple(args.set or ()))
+        _print(args, f"{spatial.name}: valid (spatial). {len(spatial.robot.arms)} arms, {spatial.robot.n_joints} joints, "
+                     f"capture at {spatial.capture_time:g} s; hash {spatial.hash[:12]}")
+        return EXIT_OK
     s = _scenario(args)
     # the [optimal] table's values that are not the defaults, as the table writes them
     table, defaults = optimal_table(s.optimal), optimal_table(OptimalOptions())
@@ -235,15 +245,21 @@ def cmd_simulate(args) -> int:
         s = _scenario(args)
         plan = None
     out, csv_path = _out_paths(args, s, "sim")
+    base = simulation_options(s)
+    try:
+        options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
+                                    kd=base.kd if args.kd is None else args.kd)
+    except ScenarioError as exc:  # a flag's value is the flag's fault, not the scenario's
+        flag = {"control.kp": "--kp", "control.kd": "--kd"}.get(exc.field)
+        if flag is None or getattr(args, flag[2:]) is None:
+            raise
+        raise ScenarioError(flag, exc.reason) from None
     backend = _backend(s.robot.structure, args)
     progress = Progress(args.quiet)
     try:
         if plan is None:
             plan = plan_segments(backend, s.robot.parameters(), s.q0, s.segments, s.planner, scenario_hash=s.hash,
                                  progress=lambda f: progress("plan", f))
-        base = simulation_options(s)
-        options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
-                                    kd=base.kd if args.kd is None else args.kd)
         sim = simulate_plan(backend, s.robot.parameters(), plan, options, progress=lambda f: progress("simulate", f))
     finally:
         progress.close()
@@ -267,11 +283,20 @@ def _print_limits(args, label: str, uses) -> None:
         _print(args, f"{label}: {'EXCEEDS ITS LIMIT: ' if use.exceeded else ''}{use.describe()}")
 
 
+def _cell(value, fmt: str) -> str:
+    """``value`` formatted; "-" for none; a rounding to zero without its sign (a grasp's clearance
+    of -1e-14 m is 0.000, not -0.000, which reads as a contact)."""
+    if value is None or value == "":
+        return "-"
+    text = fmt.format(value)
+    return text[1:] if text.startswith("-") and not any(c in "123456789" for c in text.split("e")[0]) else text
+
+
 def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     """Rows of dicts as an aligned text table; columns: (key, heading, format)."""
     cells = [[heading for _, heading, _ in columns]]
     for row in rows:
-        cells.append([(fmt.format(row[key]) if row.get(key) is not None and row.get(key) != "" else "-") for key, _, fmt in columns])
+        cells.append([_cell(row.get(key), fmt) for key, _, fmt in columns])
     widths = [max(len(r[i]) for r in cells) for i in range(len(columns))]
     lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))

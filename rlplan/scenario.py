@@ -610,7 +610,9 @@ def read_document(source: str | Path, builtin: tuple[str, ...] = BUILTIN) -> tup
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
-            raise ScenarioError("", f"cannot read scenario {path}: {exc.strerror or exc}") from None
+            others = [name for name in BUILTIN + SPATIAL_BUILTIN + ("sweep-iii-c",) if name not in builtin]
+            hint = f" ({text_source!r} is a shipped file, but not of this kind)" if text_source in others else ""
+            raise ScenarioError("", f"cannot read {path}: {exc.strerror or exc}{hint}") from None
         except UnicodeDecodeError:
             raise ScenarioError("", f"{path} is not a UTF-8 text file") from None
         label = path.stem

@@ -643,6 +643,8 @@ def test_small_flags_are_checked(capsys, no_work, plan_file):
     assert line == "rlplan: --frames: must be at least 2, got 1"
     line = failure_line(run_main(capsys, "capture", "--intervals", "0", "--out", plan_file.parent / "capture"), 2)
     assert line.startswith("rlplan: capture.intervals: ")
+    line = failure_line(run_main(capsys, "simulate", plan_file, "--kp", "-1", "--out", plan_file.parent / "k.npz"), 2)
+    assert line == "rlplan: --kp: must be a non-negative number, got -1.0"
 
 
 def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
@@ -661,3 +663,23 @@ def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
         result = run_main(capsys, "info")
     assert result.returncode == 0
     assert result.stderr == "rlplan: warning: no C compiler found: the model is evaluated in process\n"
+
+
+def test_check_reads_a_spatial_scenario_and_names_a_shipped_file_of_another_kind(capsys, tmp_path):
+    result = run_main(capsys, "check", "spatial", "--set", "capture_time=70")
+    assert_ok(result)
+    assert result.stdout.startswith("spatial: valid (spatial). 2 arms, 14 joints, capture at 70 s")
+    copy = tmp_path / "mine.toml"
+    copy.write_text(resources.files("rlplan.data").joinpath("spatial.toml").read_text(encoding="utf-8"))
+    assert run_main(capsys, "check", copy).stdout.startswith("spatial: valid (spatial).")
+    assert failure_line(run_main(capsys, "check", "spatial", "--set", "capture_time=-1"), 2) == (
+        "rlplan: capture_time: must be positive, got -1.0")
+    line = failure_line(run_main(capsys, "sweep", "paper", "--out", tmp_path / "s"), 2)
+    assert line == "rlplan: cannot read paper: No such file or directory ('paper' is a shipped file, but not of this kind)"
+
+
+def test_a_value_rounded_to_zero_loses_its_sign_in_the_summary_table():
+    from rlplan.cli import _cell
+
+    assert [_cell(v, "{:.3f}") for v in (-1e-14, -0.013, 0.0, None)] == ["0.000", "-0.013", "0.000", "-"]
+    assert _cell(-2e-5, "{:.1e}") == "-2.0e-05" and _cell("ok", "{}") == "ok"
