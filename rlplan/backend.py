@@ -16,8 +16,10 @@ import logging
 import os
 import re
 import shutil
+import socket
 import subprocess
 import tempfile
+import time
 import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -208,7 +210,7 @@ def build_library(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path
         return folder, loaded, key
     cache_dir.mkdir(parents=True, exist_ok=True)
     remove_abandoned(cache_dir)
-    work = Path(tempfile.mkdtemp(prefix=f".build-{tag}-{os.getpid()}-", dir=cache_dir))
+    work = Path(tempfile.mkdtemp(prefix=f".build-{tag}-{_builder()}-", dir=cache_dir))
     try:
         source = generate_sources(functions, work, tag)
         library = work / f"lib{tag}.so"
@@ -236,6 +238,18 @@ def build_library(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path
     return folder, loaded, key
 
 
+#: a build folder left this long (s) by a process that is gone is removed by the next build: a
+#: pid means nothing in another pid namespace (a container) on the same host, whose live
+#: builds keep writing their folder
+ABANDONED_AGE = 3600.0
+
+
+def _builder() -> str:
+    """This process as its build folders name it: host and pid (a pid means nothing on another
+    machine sharing the cache)."""
+    return f"{re.sub(r'[^A-Za-z0-9_]', '_', socket.gethostname()) or 'host'}-{os.getpid()}"
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -246,16 +260,25 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_abandoned(cache_dir: Path) -> list[Path]:
-    """Remove the build folders of processes that are gone: a build killed (SIGTERM, SIGKILL, a
-    lost machine) leaves its ``.build-<tag>-<pid>-*`` folder, which no ``finally`` removed. A
-    live process's build, and any folder not named by a process, is left alone."""
+def remove_abandoned(cache_dir: Path, now: float | None = None) -> list[Path]:
+    """Remove the build folders of this host's processes that are gone: a build killed (SIGTERM,
+    SIGKILL) leaves its ``.build-<tag>-<host>-<pid>-*`` folder, which no ``finally`` removed.
+    Only a folder untouched for ABANDONED_AGE is judged. Another host's folders, a live
+    process's, and any folder not named this way are left alone."""
+    host = _builder().rsplit("-", 1)[0]
+    now = time.time() if now is None else now
     removed = []
-    for work in Path(cache_dir).glob(".build-*-*-*"):
-        pid = work.name.split("-")[-2]
-        if work.is_dir() and pid.isdecimal() and not _alive(int(pid)):
-            shutil.rmtree(work, ignore_errors=True)
-            removed.append(work)
+    for work in Path(cache_dir).glob(".build-*-*-*-*"):
+        parts = work.name.split("-")
+        if len(parts) != 5 or parts[2] != host or not parts[3].isdecimal() or _alive(int(parts[3])):
+            continue
+        try:
+            if not work.is_dir() or now - work.stat().st_mtime < ABANDONED_AGE:
+                continue
+        except OSError:  # another process removed it first
+            continue
+        shutil.rmtree(work, ignore_errors=True)
+        removed.append(work)
     return removed
 
 

@@ -12,6 +12,7 @@ import argparse
 import csv
 import io
 import logging
+import math
 import os
 import platform
 import sys
@@ -147,13 +148,17 @@ def writable(path: Path, flag: str = "--out", folder: bool = False) -> Path:
     return path
 
 
-def _out_paths(args, scenario, suffix: str) -> tuple[Path, Path]:
+def _out_paths(args, scenario, suffix: str, source: Path | None = None) -> tuple[Path, Path]:
     """The result file and its CSV beside it, checked writable. The default name carries the
-    scenario's hash when ``--set`` changed it, so a variant's result does not replace the case's own."""
+    scenario's hash when ``--set`` changed it, so a variant's result does not replace the case's
+    own; made from the result file ``source``, it is that file's name with ``suffix``."""
     if args.out:
         out = writable(args.out)
         if out.suffix != ".npz":
             raise ScenarioError("--out", f"must name a .npz file (its CSV is written beside it, as NAME.csv), got {args.out!r}")
+    elif source is not None:  # a result made from a file is named after it, a variant's hash and all
+        stem = source.stem.removesuffix("-plan").removesuffix("-optimal")
+        out = Path("results") / f"{stem}-{suffix}.npz"
     else:
         variant = f"-{scenario.hash[:8]}" if getattr(args, "set", None) else ""
         out = Path("results") / f"{scenario.label.replace(':', '_')}{variant}-{suffix}.npz"
@@ -244,7 +249,7 @@ def cmd_simulate(args) -> int:
         args.scenario = args.source
         s = _scenario(args)
         plan = None
-    out, csv_path = _out_paths(args, s, "sim")
+    out, csv_path = _out_paths(args, s, "sim", source if plan is not None else None)
     base = simulation_options(s)
     try:
         options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
@@ -289,7 +294,9 @@ def _cell(value, fmt: str) -> str:
     if value is None or value == "":
         return "-"
     text = fmt.format(value)
-    return text[1:] if text.startswith("-") and not any(c in "123456789" for c in text.split("e")[0]) else text
+    if isinstance(value, float) and math.isfinite(value) and text.startswith("-") and float(text) == 0.0:
+        return text[1:]
+    return text
 
 
 def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:

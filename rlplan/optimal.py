@@ -1467,6 +1467,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     with _flags_named(given):
         options = replace(scenario.optimal, **given)
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
+        final_intervals(options, scenario.duration)  # with --intervals' count, before any work
     strategy = args.warm_start in ("none", "A", "B", "C")
     if not strategy:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)

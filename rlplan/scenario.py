@@ -494,8 +494,10 @@ def optimal_options(table, structure: tuple[int, ...], duration: float | None = 
     table. Its keys are the fields' names; arms are numbered from 1, as ee1 is
     (``orientation = { 2 = 0.3 }`` in rad, ``capture_angular_velocity = [2]``); TOML has no null,
     so ``pd_base_rate = false`` imposes no PD bound (and ``final``, ``J_margin_path`` false are
-    their defaults, None). With the scenario's ``duration``, ``final`` is checked against it too."""
-    from .optimal import OptimalOptions, check_turning, final_intervals  # that module reads scenarios: imported when used
+    their defaults, None). With the scenario's ``duration``, ``final`` must be shorter; that it is a
+    whole number of intervals is checked when solving (``optimal.final_intervals``), since a flag
+    may set the intervals."""
+    from .optimal import OptimalOptions, check_turning  # that module reads scenarios: imported when used
 
     path = "optimal"  # the name OptimalOptions' own errors give
     values = dict(_check_keys(table, path, OPTIMAL_KEYS))
@@ -516,8 +518,8 @@ def optimal_options(table, structure: tuple[int, ...], duration: float | None = 
                                                        f"{path}.capture_angular_velocity")
     options = OptimalOptions(**values)
     check_turning(structure, options.capture_angular_velocity)
-    if duration is not None:
-        final_intervals(options, duration)
+    if duration is not None and options.final is not None and not options.final < duration:
+        raise ScenarioError(f"{path}.final", f"must be shorter than the duration ({duration:g} s), got {options.final!r}")
     return options
 
 

@@ -379,7 +379,11 @@ def _check_fields(sweep: Sweep) -> None:
             checks = [(f"sweep.axes[{i}].{axis.source}", v) for v in (min(axis.values), max(axis.values))]
         for where, value in checks:
             assignments = tuple((axis.field, value) if k == i else a for k, a in enumerate(first))
-            _refused_as(where, lambda: case_scenario(sweep.reference, assignments))
+            scenario = _refused_as(where, lambda: case_scenario(sweep.reference, assignments))
+            if "optimal" in sweep.strategies:  # its closing window must be whole intervals of that case's
+                from .optimal import final_intervals
+
+                _refused_as(where, lambda: final_intervals(scenario.optimal, scenario.duration))
 
 
 def _check_strategies(sweep: Sweep, path: str) -> None:

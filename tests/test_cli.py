@@ -618,6 +618,10 @@ def test_a_variant_s_default_name_carries_its_hash_so_the_case_s_own_result_stay
     assert names == sorted([f"paper_III-B-{variant.hash[:8]}-plan.npz", f"paper_III-B-{variant.hash[:8]}-plan.csv",
                             "paper_III-B-plan.npz", "paper_III-B-plan.csv"])
     assert load_plan(tmp_path / "results" / f"paper_III-B-{variant.hash[:8]}-plan.npz").t[-1] == pytest.approx(2.0)
+    # simulating the variant's plan file: named after it, not after the case
+    assert_ok(run_main(capsys, "simulate", f"results/paper_III-B-{variant.hash[:8]}-plan.npz", "--quiet"))
+    assert (tmp_path / "results" / f"paper_III-B-{variant.hash[:8]}-sim.npz").exists()
+    assert not (tmp_path / "results" / "paper_III-B-sim.npz").exists()
 
 
 def test_simulate_refuses_scenario_flags_with_a_plan_file(capsys, plan_file, no_work):
@@ -681,5 +685,16 @@ def test_check_reads_a_spatial_scenario_and_names_a_shipped_file_of_another_kind
 def test_a_value_rounded_to_zero_loses_its_sign_in_the_summary_table():
     from rlplan.cli import _cell
 
-    assert [_cell(v, "{:.3f}") for v in (-1e-14, -0.013, 0.0, None)] == ["0.000", "-0.013", "0.000", "-"]
+    assert [_cell(v, "{:.3f}") for v in (-1e-14, -0.013, 0.0, None, -np.inf, np.nan)] == ["0.000", "-0.013", "0.000", "-", "-inf",
+                                                                                         "nan"]
     assert _cell(-2e-5, "{:.1e}") == "-2.0e-05" and _cell("ok", "{}") == "ok"
+
+
+def test_the_final_window_is_checked_with_the_intervals_a_flag_sets(capsys, tmp_path, no_work):
+    """15 s is one of 8 intervals of 120 s but not whole intervals of 7: refused before any work
+    in the second case only (the first reaches the model's load, which ``no_work`` stops)."""
+    line = failure_line(run_main(capsys, "optimize", "paper:III-C", "--set", "optimal.final=15", "--intervals", "7",
+                                 "--out", tmp_path / "o.npz"), 2)
+    assert line.startswith("rlplan: optimal.final: must be a whole number of intervals (17.1429 s each)")
+    with pytest.raises(AssertionError, match="work started"):
+        main(["optimize", "paper:III-C", "--set", "optimal.final=15", "--intervals", "8", "--out", str(tmp_path / "o.npz")])

@@ -392,26 +392,37 @@ def test_build_library_raises_build_error_when_the_compiler_fails(tmp_path):
 
 
 def test_a_killed_build_s_folder_is_removed_by_the_next_build(tmp_path):
-    """A build stopped by SIGTERM leaves its work folder (no ``finally`` runs): the next build in
-    that cache removes it, but not a live process's, nor a folder no process names."""
+    """A build stopped by SIGTERM leaves its work folder (no ``finally`` runs): a later build in
+    that cache removes it once it is ABANDONED_AGE old, but not a live process's, another
+    host's, a recent one (a live build in another pid namespace), nor a folder no process names."""
     cache = tmp_path / "cache"
+    tag, host = structure_tag(STRUCTURE), backend_module._builder().rsplit("-", 1)[0]
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
-    dead = cache / f".build-{structure_tag(STRUCTURE)}-{gone}-abc_123"
-    live = cache / f".build-{structure_tag(STRUCTURE)}-{os.getpid()}-def_456"
-    unnamed = cache / f".build-{structure_tag(STRUCTURE)}-ghi_789"
-    for folder in (dead, live, unnamed):
+    dead = cache / f".build-{tag}-{host}-{gone}-abc_123"
+    recent = cache / f".build-{tag}-{host}-{gone}-rec_000"
+    live = cache / f".build-{tag}-{host}-{os.getpid()}-def_456"
+    elsewhere = cache / f".build-{tag}-another_host-{gone}-jkl_012"
+    unnamed = cache / f".build-{tag}-ghi_789"
+    old = time.time() - 2 * backend_module.ABANDONED_AGE
+    for folder in (dead, recent, live, elsewhere, unnamed):
         (folder / "src").mkdir(parents=True)
+        if folder is not recent:
+            os.utime(folder, (old, old))
     killed = subprocess.run([sys.executable, "-c", "import os, signal, sys; sys.path.insert(0, sys.argv[1]); "
                              "from rlplan.backend import build_library, find_compiler; import rlplan.backend as b; "
                              "b._compile = lambda *a: os.kill(os.getpid(), signal.SIGTERM); "
                              f"build_library({STRUCTURE!r}, __import__('pathlib').Path(sys.argv[2]), find_compiler())",
                              str(Path(__file__).resolve().parent.parent), str(cache)], capture_output=True, text=True)
     assert killed.returncode == -signal.SIGTERM, killed.stderr
-    assert not dead.exists()  # that build removed the dead process's folder before starting its own
-    (left,) = [p for p in cache.glob(".build-*") if p not in (live, unnamed)]  # the killed build's own
-    assert left.name.startswith(f".build-{structure_tag(STRUCTURE)}-") and (left / f"{structure_tag(STRUCTURE)}.c").exists()
-    assert backend_module.remove_abandoned(cache) == [left]
-    assert live.is_dir() and unnamed.is_dir() and not left.exists()
+    assert not dead.exists()  # that build removed the dead process's old folder before starting its own
+    kept = (recent, live, elsewhere, unnamed)
+    assert all(folder.is_dir() for folder in kept)
+    (left,) = [p for p in cache.glob(".build-*") if p not in kept]  # the killed build's own
+    assert left.name.startswith(f".build-{tag}-{host}-") and (left / f"{tag}.c").exists()
+    assert backend_module.remove_abandoned(cache) == []  # it is recent
+    later = time.time() + 2 * backend_module.ABANDONED_AGE
+    assert sorted(backend_module.remove_abandoned(cache, now=later)) == sorted([left, recent])
+    assert live.is_dir() and elsewhere.is_dir() and unnamed.is_dir()
 
 
 # ---------------------------------------------------------------- the generated C on its own

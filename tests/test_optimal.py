@@ -91,17 +91,15 @@ def test_a_bad_optimal_table_is_refused_when_the_scenario_is_read(override, fiel
 
 
 def test_optimize_without_options_takes_the_scenario_s():
-    """``final`` must be a whole number of intervals: 7 s is not one of III-C's 10 s intervals.
-    The table is refused when read; options set in code are checked again when solving, and the
-    error shows that the scenario's own options were used."""
-    with pytest.raises(ScenarioError, match="got 7.0") as info:
-        load_scenario("paper:III-C", overrides=("optimal.final=7",))
-    assert info.value.field == "optimal.final"
-    scenario = load_scenario("paper:III-C", overrides=("optimal.final=20",))
-    scenario = dataclasses.replace(scenario, optimal=dataclasses.replace(scenario.optimal, final=7.0))
+    """``final`` is checked against the intervals when solving (a flag may set them): 7 s is not
+    a whole number of III-C's 10 s intervals, and the error shows the table's value was used.
+    Beyond the duration it is refused when the scenario is read."""
+    scenario = load_scenario("paper:III-C", overrides=("optimal.final=7",))
     with pytest.raises(ScenarioError, match="got 7.0") as info:
         optimize(scenario)
     assert info.value.field == "optimal.final"
+    with pytest.raises(ScenarioError, match=r"optimal.final: must be shorter than the duration \(120 s\), got 130.0"):
+        load_scenario("paper:III-C", overrides=("optimal.final=130",))
 
 
 def test_an_infeasible_problem_returns_the_binding_constraints(paper_backend):

@@ -674,7 +674,7 @@ IMPOSSIBLE = [
     ("xi-dot-without-coefficients", "IV-A", _set(("segments", 0, "xi_dot"), {"ee1.theta": []}), "segments[0].xi_dot.ee1.theta"),
     ("grapple-point-out-of-reach", "III-B", _set(("object", "grapple", 0), [50.0, 50.0]), "object.grapple[0]"),
     ("grapple-point-just-out-of-reach", "III-B", _set(("object", "grapple", 1), [3.4, -0.5]), "object.grapple[1]"),  # 3.32 m
-    ("optimal-final-not-whole-intervals", "III-C", _set(("optimal",), {"final": 5.0}), "optimal.final"),
+    ("optimal-final-beyond-the-duration", "III-C", _set(("optimal",), {"final": 150.0}), "optimal.final"),
 ]
 
 
