@@ -6,7 +6,10 @@ The main entry points:
 - ``load_backend(structure)`` — the model functions, compiled C or in-process CasADi;
 - ``plan_segments(backend, p, q0, segments)`` — the paper's planners (eq 10-17);
 - ``simulate_plan(backend, p, plan)`` — free-floating dynamics under PD or computed torque;
-- ``run_scenario(scenario)`` — all of it, with clearances and a summary.
+- ``run_scenario(scenario)`` — all of it, with clearances and a summary;
+- ``optimize(scenario)`` — the optimal planner (``OptimalOptions``);
+- ``load_sweep(file)``, ``run_sweep(sweep, out)`` — trade studies over a scenario's fields;
+- ``load_spatial_scenario("spatial")``, ``capture_plan`` — the spatial robot's capture.
 
 The symbols and their equations are tabulated in ``rlplan.model``.
 """
@@ -20,8 +23,21 @@ from .planner import PlannerOptions, SegmentSpec, ViaPoint, plan_segments  # noq
 from .scenario import load_scenario  # noqa: E402
 from .simulator import SimulationOptions, simulate_free, simulate_plan  # noqa: E402
 
+#: imported when first used: they bring IPOPT's problem builders and the sweep machinery
+_LAZY = {"optimize": "optimal", "OptimalOptions": "optimal", "OptimalResult": "optimal", "load_sweep": "sweep",
+         "run_sweep": "sweep", "load_spatial_scenario": "scenario", "capture_plan": "capture", "CaptureOptions": "capture"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'rlplan' has no attribute {name!r}")
+
+
 __all__ = [
     "BuildError", "PlanError", "PlannerOptions", "ResultFileError", "RlplanError", "ScenarioError", "SegmentSpec",
     "SimulationOptions", "ViaPoint", "load_backend", "load_scenario", "plan_segments", "run_scenario",
-    "simulate_free", "simulate_plan",
+    "simulate_free", "simulate_plan", *_LAZY,
 ]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import numbers
 import os
 import re
 import shutil
@@ -26,8 +27,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-from .errors import BuildError
+from .errors import BuildError, ScenarioError
 from .functions import build_functions
 from .model import kinematics_of, structure_tag
 from .spatial_robot import SpatialStructure
@@ -323,8 +325,15 @@ def load_backend(structure: tuple[int, ...] | SpatialStructure, prefer: str = "a
 
 def normalized_structure(structure) -> tuple[int, ...] | SpatialStructure:
     """A planar structure as a tuple of ints (so (3, 3) and [3, 3] share a cache entry); a
-    SpatialStructure as it is."""
-    return structure if isinstance(structure, SpatialStructure) else tuple(int(n) for n in structure)
+    SpatialStructure as it is. ScenarioError unless every arm has a whole, positive number of links."""
+    if isinstance(structure, SpatialStructure):
+        return structure
+    if isinstance(structure, (str, bytes)) or not hasattr(structure, "__iter__"):
+        raise ScenarioError("structure", f"must be links per arm, e.g. (3, 3), got {structure!r}")
+    links = tuple(structure)
+    if not links or not all(isinstance(n, numbers.Integral) and not isinstance(n, (bool, np.bool_)) and n >= 1 for n in links):
+        raise ScenarioError("structure", f"must be links per arm, each a whole number of at least 1, e.g. (3, 3), got {structure!r}")
+    return tuple(int(n) for n in links)
 
 
 @lru_cache(maxsize=16)

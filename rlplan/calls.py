@@ -10,6 +10,8 @@ plans such blocks for any fixed-size function and its tail.
 
 from __future__ import annotations
 
+import threading
+
 import casadi as ca
 import numpy as np
 
@@ -64,9 +66,18 @@ class Buffered:
         return [x.T.copy() for x in self._out]
 
 
+def _thread_calls(backend):
+    """The wrappers of this thread: a wrapper's buffers are state, so two threads sharing one
+    (one backend, load_backend's cached one) would overwrite each other's arguments mid-call:
+    wrong plans, or a crash. The main thread uses ``backend.calls`` itself."""
+    if threading.current_thread() is threading.main_thread():
+        return backend.calls
+    return backend.calls.setdefault(("thread", threading.get_ident()), {})
+
+
 def buffered(backend, name: str) -> Buffered:
-    """The backend's cached ``Buffered`` wrapper of function ``name``."""
-    cache = backend.calls
+    """The backend's cached ``Buffered`` wrapper of function ``name``, one per thread."""
+    cache = _thread_calls(backend)
     try:
         return cache[name]  # a cache may build missing entries itself (the benchmarks' timed one does)
     except KeyError:

@@ -38,8 +38,10 @@ from functools import lru_cache
 from types import ModuleType
 
 import casadi as ca
+import numpy as np
 
 from . import planar, spatial
+from .errors import ScenarioError
 from .spatial_robot import SpatialStructure
 
 #: (paper symbol, code name, function that outputs it, equation)
@@ -62,6 +64,30 @@ SYMBOLS = (
 def kinematics_of(structure: tuple[int, ...] | SpatialStructure) -> ModuleType:
     """The kinematics module of a structure: ``spatial`` for a SpatialStructure, else ``planar``."""
     return spatial if isinstance(structure, SpatialStructure) else planar
+
+
+def arm_links(structure: tuple[int, ...] | SpatialStructure) -> tuple[int, ...]:
+    """Links per arm, in the plane or in 3-D."""
+    return tuple(int(n) for n in structure)
+
+
+def checked_parameters(structure: tuple[int, ...] | SpatialStructure, p, where: str = "p") -> np.ndarray:
+    """``p`` as floats once it has the structure's length and finite entries; ScenarioError
+    naming ``where`` otherwise (not a shape error from inside CasADi, nor a NaN that surfaces
+    later as a 'singular' plan)."""
+    expected = kinematics_of(structure).n_parameters(structure)
+    try:
+        values = np.asarray(p, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(where, f"must be {expected} numbers (Robot.parameters()), got {type(p).__name__}") from None
+    if values.ndim == 2 and min(values.shape) == 1:  # a column or a row
+        values = values.ravel()
+    if values.shape != (expected,):
+        raise ScenarioError(where, f"must hold the robot's {expected} parameters (Robot.parameters()), got shape {np.shape(p)}")
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise ScenarioError(where, f"entry {bad[0]} is {values[bad[0]]} (entries must be finite; Robot.parameter_names() names them)")
+    return values
 
 
 def structure_tag(structure: tuple[int, ...] | SpatialStructure) -> str:

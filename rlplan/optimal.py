@@ -84,6 +84,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import numbers
 import signal
 import threading
 import time
@@ -220,6 +221,10 @@ class OptimalOptions:
 
     def __post_init__(self) -> None:
         check_integer(self, "optimal", "intervals", 4, 200)
+        object.__setattr__(self, "intervals", int(self.intervals))  # numpy's int too, as a plain one (it keys caches)
+        for name in ("keep_J_sign", "verbose"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ScenarioError(f"optimal.{name}", f"must be true or false, got {getattr(self, name)!r}")
         if self.mu_strategy not in ("monotone", "adaptive"):
             raise ScenarioError("optimal.mu_strategy", f"must be 'monotone' or 'adaptive', got {self.mu_strategy!r}")
         if self.objective not in ("energy", "kinetic"):
@@ -249,18 +254,23 @@ class OptimalOptions:
         object.__setattr__(self, "capture_angular_velocity", tuple(sorted(arms)))
 
 
+def _is_integer(value) -> bool:
+    """An integer, numpy's included; not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
 def _is_arm_index(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return _is_integer(value) and value >= 0
 
 
 def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
 
 
 def check_integer(options, prefix: str, name: str, low: int, high: int) -> None:
     """ScenarioError naming ``prefix.name`` unless that option is an integer in [low, high]."""
     value = getattr(options, name)
-    if not (isinstance(value, int) and not isinstance(value, bool) and low <= value <= high):
+    if not (_is_integer(value) and low <= value <= high):
         raise ScenarioError(f"{prefix}.{name}", f"must be an integer from {low} to {high}, got {value!r}")
 
 
@@ -291,6 +301,16 @@ class Optimum:
     phi_ddot: np.ndarray
     energy: float
 
+    def __post_init__(self) -> None:
+        arrays = [np.array(a, dtype=float) for a in (self.phi, self.phi_dot, self.phi_ddot)]  # copies: a caller's edit stays theirs
+        if arrays[0].ndim != 2 or arrays[0].shape[0] < 2 or any(a.shape != arrays[0].shape for a in arrays):
+            raise ScenarioError("warm_start", "an optimum's nodes are three (N+1, n) arrays of one shape")
+        if not all(np.isfinite(a).all() for a in arrays) or not _is_number(self.energy):
+            raise ScenarioError("warm_start", "an optimum's nodes and energy must be finite numbers")
+        for name, a in zip(("phi", "phi_dot", "phi_ddot"), arrays):
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
     @property
     def intervals(self) -> int:
         return self.phi.shape[0] - 1
@@ -306,9 +326,10 @@ class Optimum:
             energy = float(data["energy"])
         except (KeyError, TypeError, ValueError):
             raise ScenarioError(where, "holds no optimum's nodes (write it with rlplan optimize)") from None
-        if arrays[0].ndim != 2 or any(a.shape != arrays[0].shape for a in arrays) or not all(np.isfinite(a).all() for a in arrays):
-            raise ScenarioError(where, "holds malformed nodes: three (N+1, n) arrays of finite numbers expected")
-        return cls(*arrays, energy)
+        try:
+            return cls(*arrays, energy)
+        except ScenarioError:
+            raise ScenarioError(where, "holds malformed nodes: three (N+1, n) arrays of finite numbers expected") from None
 
 
 @dataclass(frozen=True)

@@ -63,7 +63,9 @@ class Plan:
     segment : (M,) index of the segment each row belongs to (a boundary appears twice, once
     per segment); residual : (M,) |Htilde_bm phi_dot|, the norm of its 1 (3-D: 3) rows (zero for
     a reactionless plan);
-    error : (M,) step error estimates.
+    error : (M,) step error estimates; arm_links : links per arm of the robot it was made for
+    (() when a file from before they were recorded does not say); base_dof : the base's
+    entries in q (3 in the plane, 7 in 3-D).
     """
 
     t: np.ndarray
@@ -84,6 +86,8 @@ class Plan:
     backend: str
     scenario_hash: str = ""
     clearance: "object | None" = field(default=None)
+    arm_links: tuple[int, ...] = ()
+    base_dof: int = 3
 
     @property
     def ok(self) -> bool:
@@ -91,8 +95,10 @@ class Plan:
 
     @property
     def phi(self) -> np.ndarray:
-        return self.q[:, 3:]
+        """(M, n) joint angles."""
+        return self.q[:, self.base_dof :]
 
     @property
     def phi_dot(self) -> np.ndarray:
-        return self.qdot[:, 3:]
+        """(M, n) joint rates."""
+        return self.qdot[:, self.base_dof :]

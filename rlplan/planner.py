@@ -18,6 +18,7 @@ holds the base quaternion's rate, and ``v`` (with the base angular velocity) is
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
@@ -28,7 +29,7 @@ from .calls import buffered, map_columns, schedule, with_tail
 from .coordinates import coordinate_index, coordinate_names, mask_of, xi_size
 from .errors import PlanError, ScenarioError
 from .integration import DOPRI5
-from .model import kinematics_of
+from .model import arm_links, checked_parameters, kinematics_of
 from .plan import INACCURATE, OK, SINGULAR, Plan, SegmentRecord, Stop, norms
 from .profiles import Knot, PiecewiseQuintic
 from .rotations import left_jacobian, log_map
@@ -399,19 +400,50 @@ def _check_dropped_rows(piece, rows: np.ndarray, row_size: float, first_joint: i
 MAX_STEPS = 10_000_000
 
 
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_types(spec: SegmentSpec, field_name: str) -> None:
+    """A SegmentSpec made in code has what a scenario file's reader would have given it: names
+    in a list, via points in a list, finite numbers (a NaN end would surface as a 'singular'
+    plan at t = 0), profiles only of independent coordinates, each with ``evaluate``."""
+    if isinstance(spec.independent, str) or not all(isinstance(x, str) for x in spec.independent):
+        raise ScenarioError(f"{field_name}.independent", f"must be a list of coordinate names, got {spec.independent!r}")
+    if not isinstance(spec.via, (list, tuple)) or not all(isinstance(v, ViaPoint) for v in spec.via):
+        raise ScenarioError(f"{field_name}.via", f"must be a list of ViaPoint, got {spec.via!r}")
+    if not (_is_real(spec.duration) and math.isfinite(spec.duration) and spec.duration > 0):
+        raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
+    tables = [(f"{field_name}.{name}", getattr(spec, name) or {}) for name in ("end", "end_velocity", "start_velocity")]
+    for j, via in enumerate(spec.via):
+        if not (_is_real(via.time) and math.isfinite(via.time)):
+            raise ScenarioError(f"{field_name}.via[{j}].time", f"must be a number of seconds, got {via.time!r}")
+        tables += [(f"{field_name}.via[{j}].position", via.position), (f"{field_name}.via[{j}].velocity", via.velocity)]
+    for where, table in tables:
+        if not isinstance(table, Mapping):
+            raise ScenarioError(where, f"must be a table of coordinate = value, got {table!r}")
+        for key, value in table.items():
+            if not (_is_real(value) and math.isfinite(value)):
+                raise ScenarioError(f"{where}.{key}", f"must be a finite number, got {value!r}")
+    for key, profile in (spec.profiles or {}).items():
+        if key not in spec.independent:
+            raise ScenarioError(f"{field_name}.profiles.{key}", "is not an independent coordinate of this segment")
+        if not callable(getattr(profile, "evaluate", None)):
+            raise ScenarioError(f"{field_name}.profiles.{key}", f"must have evaluate(t) -> (x, xdot, xddot), got {profile!r}")
+
+
 def validate_segment(spec: SegmentSpec, structure: tuple[int, ...], options: PlannerOptions, field_name: str,
                      held: int | None = None) -> None:
     """Everything about a segment that can be checked before planning; ScenarioError naming the
     field. ``held``: how many reactionless rows are held at its start (``held_rows``; default all)."""
     if spec.level not in MATRIX:
         raise ScenarioError(f"{field_name}.level", f"must be one of {', '.join(MATRIX)}, got {spec.level!r}")
+    _check_types(spec, field_name)
     kin = kinematics_of(structure)
     # in 3-D the task level is planned in joint space (any arms); in the plane through Htilde_bh
     if spec.level == "task" and kin.POSE_DIM == kin.TASK_DIM and any(count != kin.TASK_DIM for count in structure):
         raise ScenarioError(f"{field_name}.level", f"task level needs {kin.TASK_DIM} joints per arm (J_g square); "
                                                    f"this robot has {structure}: use level = \"joint\"")
-    if not (isinstance(spec.duration, (int, float)) and math.isfinite(spec.duration) and spec.duration > 0):
-        raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
     steps = spec.duration / options.dt
     if steps > MAX_STEPS:
         raise ScenarioError(f"{field_name}.duration", f"{spec.duration:g} s at planner.dt = {options.dt:g} s is "
@@ -445,10 +477,13 @@ def plan_segments(
     """
     structure = backend.structure
     n_q = kinematics_of(structure).BASE_CONFIGURATION_DOF + sum(structure)
+    p = checked_parameters(structure, p)
     q0 = np.asarray(q0, dtype=float)
     if q0.shape != (n_q,) or not np.all(np.isfinite(q0)):
         raise PlanError(f"q0 must be {n_q} finite numbers (base pose and joint angles), got {q0!r}")
     qdot = np.zeros(n_q) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    if qdot.shape != (n_q,) or not np.all(np.isfinite(qdot)):
+        raise PlanError(f"qdot0 must be {n_q} finite numbers (the rate of q0), got {qdot0!r}")
     if not segments:
         raise ScenarioError("segments", "a plan needs at least one segment")
     q, t_offset = q0, 0.0
@@ -639,5 +674,6 @@ def _assemble(backend, p, pieces, records, stop, scenario_hash) -> Plan:
         S=S, S_J_g=out["S_J_g"].ravel(), S_J_g_arms=out["S_J_g_arms"],
         segment=segment, residual=norms(out["residual"], axis=1), error=err,
         segments=records, status=stop.reason if stop else OK, stop=stop,
-        backend=backend.kind, scenario_hash=scenario_hash,
+        backend=backend.kind, scenario_hash=scenario_hash, arm_links=arm_links(backend.structure),
+        base_dof=kinematics_of(backend.structure).BASE_CONFIGURATION_DOF,
     )

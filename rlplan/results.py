@@ -154,6 +154,8 @@ def save_plan(plan: Plan, path: Path, metadata: dict | None = None) -> Path:
         "status": plan.status,
         "backend": plan.backend,
         "scenario_hash": plan.scenario_hash,
+        "arm_links": list(plan.arm_links),
+        "base_dof": plan.base_dof,
         "segments": [asdict(s) for s in plan.segments],
         "stop": None if plan.stop is None else {k: v for k, v in asdict(plan.stop).items() if k != "q"},
         "metadata": metadata or {},
@@ -169,8 +171,9 @@ def load_plan(path: Path) -> Plan:
         if header["stop"] is not None:
             stop = Stop(q=arrays.pop("stop_q"), **header["stop"])
         return Plan(**{name: arrays[name] for name in PLAN_ARRAYS}, segments=segments, status=header["status"],
-                    stop=stop, backend=header["backend"], scenario_hash=header["scenario_hash"])
-    except (KeyError, TypeError) as exc:
+                    stop=stop, backend=header["backend"], scenario_hash=header["scenario_hash"],
+                    arm_links=tuple(int(k) for k in header.get("arm_links", ())), base_dof=int(header.get("base_dof", 3)))
+    except (KeyError, TypeError, ValueError) as exc:
         raise ResultFileError(f"{path}: incomplete plan header ({exc})") from None
 
 

@@ -8,6 +8,7 @@ so one build serves every robot of the same structure.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ def _require(condition: bool, field_name: str, reason: str) -> None:
 
 
 def _finite(value: float, field_name: str) -> float:
-    _require(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, f"must be a number, got {value!r}")
+    _require(isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)), field_name, f"must be a number, got {value!r}")
     _require(math.isfinite(value), field_name, f"must be finite, got {value!r}")
     return float(value)
 
@@ -84,6 +85,7 @@ class Arm:
     links: tuple[Link, ...]
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "links", tuple(self.links))  # a caller's list, appended to later, is not the arm
         _require(isinstance(self.name, str) and self.name != "", "name", "must be a non-empty string")
         _require(len(self.mount) == 2, "mount", f"must be [x, y], got {self.mount!r}")
         for i, value in enumerate(self.mount):
@@ -122,6 +124,7 @@ class Robot:
     dimension: int = field(default=2)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "arms", tuple(self.arms))
         _require(len(self.arms) >= 1, "arms", "a robot needs at least one arm")
         _require(self.dimension == 2, "dimension", "only the planar model (2) is available")
         names = [arm.name for arm in self.arms]

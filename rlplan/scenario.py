@@ -150,7 +150,14 @@ class ControlSpec:
     kd: float = 16.0
 
 
-@dataclass(frozen=True)
+def _read_only(array) -> np.ndarray:
+    """A copy that cannot be written: a scenario's start stays what its hash says."""
+    out = np.array(array, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True, eq=False)  # identity: its arrays have no truth value to compare
 class Scenario:
     """A resolved, validated scenario: everything needed to plan and simulate one case."""
 
@@ -682,7 +689,7 @@ def build_scenario(resolved: dict) -> Scenario:
         name=_string(t.get("name", "scenario"), "name"),
         case=_string(t.get("case", ""), "case"),
         description=_string(t.get("description", ""), "description"),
-        robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
+        robot=robot, object=obj, base_pose=base_pose, q0=_read_only(q0), segments=segments,
         planner=planner, control=_control(t.get("control", {})),
         resolved=resolved, hash=scenario_hash(resolved),
         optimal=optimal_options(t.get("optimal", {}), robot.structure, sum(segment.duration for segment in segments)),
@@ -730,6 +737,8 @@ def _check_reach(robot: Robot, base_pose, obj: ObjectSpec) -> None:
 def load_scenario(reference: str | Path, case: str | None = None, overrides: tuple[str, ...] = ()) -> Scenario:
     """Load and validate a scenario: a path or builtin name, optionally 'NAME:CASE'."""
     source, ref_case = split_reference(str(reference))
+    if case and ref_case and case != ref_case:
+        raise ScenarioError("case", f"{reference} names case {ref_case!r}, and case= names {case!r}: give one")
     document, label = read_document(source)
     if _robot_kind(document.get("robot")) == "spatial":  # before its keys, which are a spatial scenario's
         raise ScenarioError("robot.kind", SPATIAL_NOT_PLANNED)
@@ -761,7 +770,7 @@ def load_robot(reference: str | Path) -> Robot | SpatialRobot:
 SPATIAL_TOP_KEYS = {"name", "description", "robot", "object", "start", "capture_time"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity, as Scenario
 class SpatialScenario:
     """A spatial robot, a tumbling object, the start and the capture time (s).
 
@@ -846,6 +855,6 @@ def load_spatial_scenario(reference: str | Path, overrides: tuple[str, ...] = ()
         raise ScenarioError("capture_time", f"must be positive, got {capture_time}")
     return SpatialScenario(
         name=_string(t["name"], "name"), description=_string(t.get("description", ""), "description"), robot=robot,
-        object=_tumbling_object(t["object"], len(robot.arms)), q0=_spatial_start(t["start"], robot), capture_time=capture_time,
+        object=_tumbling_object(t["object"], len(robot.arms)), q0=_read_only(_spatial_start(t["start"], robot)), capture_time=capture_time,
         resolved=resolved, hash=scenario_hash(resolved),
     )

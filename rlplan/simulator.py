@@ -16,6 +16,7 @@ rate of q) becomes the start velocity through ``velocity_of_rate``.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -25,7 +26,7 @@ from .calls import buffered, map_columns
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
-from .model import kinematics_of
+from .model import arm_links, checked_parameters, kinematics_of
 from .plan import Plan, norms
 from .profiles import hermite
 
@@ -52,8 +53,10 @@ class SimulationOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ScenarioError(f"control.{name}", f"must be a non-negative number, got {value!r}")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ScenarioError("simulation.substeps", f"must be a positive integer, got {self.substeps!r}")
+        for name, low in (("substeps", 1), ("max_refinements", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+                raise ScenarioError(f"simulation.{name}", f"must be an integer of at least {low}, got {value!r}")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise ScenarioError("simulation.tolerance", f"must be positive, got {self.tolerance!r}")
 
@@ -227,10 +230,11 @@ def _run(backend: Backend, y0, t_nodes, reference, options: SimulationOptions, C
         ratio = (np.where(diverged, options.tolerance, e) / options.tolerance) ** (1 / DOPRI5.order)
         m[over] *= np.where(diverged, DIVERGED_FACTOR, 2 ** np.maximum(1, np.ceil(np.log2(1.2 * ratio))).astype(int))
         if m.sum() > MAX_STEPS:
-            raise ScenarioError("control", f"the simulation would take {int(m.sum()):,} steps ({int(m.max())} in a plan interval), "
-                                           f"over its budget of {MAX_STEPS:,}: the gains (kp {options.kp:g}, kd {options.kd:g}) "
-                                           "are too stiff for the explicit integrator; lower them"
-                                           + (", or use computed_torque" if options.law == "pd" else ""))
+            over = f"the simulation would take {int(m.sum()):,} steps ({int(m.max())} in a plan interval), over its budget of {MAX_STEPS:,}"
+            if options.law == "none":
+                raise PlanError(f"{over}: the motion is too fast for the explicit integrator on this grid")
+            raise ScenarioError("control", f"{over}: the gains (kp {options.kp:g}, kd {options.kd:g}) are too stiff for the "
+                                           "explicit integrator; lower them" + (", or use computed_torque" if options.law == "pd" else ""))
     if not np.all(np.isfinite(err)):
         raise PlanError(f"the simulation diverged (non-finite state) at up to {int(m.max())} steps per plan interval; "
                         "check the gains and the plan, or raise simulation.substeps")
@@ -288,10 +292,15 @@ def simulate_plan(backend: Backend, p: np.ndarray, plan: Plan, options: Simulati
     kin = kinematics_of(backend.structure)
     nb = kin.BASE_CONFIGURATION_DOF  # the joints follow the base in q and in qdot, its rate
     n = plan.q.shape[1] - nb
-    if n != sum(backend.structure):
-        raise PlanError(f"the plan has {plan.q.shape[1]} coordinates; this robot has {nb + sum(backend.structure)}")
+    if n != sum(backend.structure) or (plan.arm_links and plan.arm_links != arm_links(backend.structure)):
+        made = f"arms of {list(plan.arm_links)} links" if plan.arm_links else f"{plan.q.shape[1]} coordinates"
+        raise PlanError(f"the plan was made for {made}; this robot has arms of {list(arm_links(backend.structure))} links")
     if len(plan.t) < 2:
         raise PlanError("the plan has fewer than two points: nothing to simulate")
+    p = checked_parameters(backend.structure, p)
+    for name in ("t", "q", "qdot", "qddot"):
+        if not np.all(np.isfinite(getattr(plan, name))):
+            raise PlanError(f"the plan's {name} holds non-finite values: nothing to track")
     t_nodes, phi, phi_dot, phi_ddot = plan.t, plan.q[:, nb:], plan.qdot[:, nb:], plan.qddot[:, nb:]
     if times is not None:
         t_nodes, phi, phi_dot, phi_ddot = _with_times(plan, np.asarray(times, dtype=float), nb)
@@ -325,7 +334,8 @@ def _nearest_node(t_nodes: np.ndarray, times: np.ndarray):
 def _with_times(plan: Plan, times: np.ndarray, nb: int):
     """The plan's grid with ``times`` added, and the joint reference (angles, rates, accelerations)
     there; the joints are the columns of q from ``nb`` on."""
-    if times.ndim != 1 or len(times) == 0 or np.any(np.diff(times) <= 0) or times[0] < plan.t[0] or times[-1] > plan.t[-1]:
+    if (times.ndim != 1 or len(times) == 0 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0)
+            or times[0] < plan.t[0] or times[-1] > plan.t[-1]):
         raise PlanError(f"times must increase and lie within the plan [{plan.t[0]:g}, {plan.t[-1]:g}] s")
     extra = times[_nearest_node(plan.t, times)[1] > _SNAP * (1 + np.abs(times))]
     interval = np.clip(np.searchsorted(plan.t, extra, side="right") - 1, 0, len(plan.t) - 2)
@@ -342,7 +352,16 @@ def _with_times(plan: Plan, times: np.ndarray, nb: int):
 def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: float = 0.01,
                   options: SimulationOptions = SimulationOptions(law="none")) -> Simulation:
     """Torque-free motion from (q0, v0) for ``duration`` s, sampled every ``dt`` s."""
-    n = len(q0) - kinematics_of(backend.structure).BASE_CONFIGURATION_DOF
+    kin = kinematics_of(backend.structure)
+    n = sum(backend.structure)
+    for name, value, size in (("q0", q0, kin.BASE_CONFIGURATION_DOF + n), ("v0", v0, kin.BASE_DOF + n)):
+        value = np.asarray(value, dtype=float)
+        if value.shape != (size,) or not np.all(np.isfinite(value)):
+            raise PlanError(f"{name} must be {size} finite numbers for this robot, got {value!r}")
+    for name, value in (("duration", duration), ("dt", dt)):
+        if not (math.isfinite(value) and value > 0):
+            raise PlanError(f"{name} must be a positive number of seconds, got {value!r}")
+    p = checked_parameters(backend.structure, p)
     steps = max(1, round(duration / dt))
     t_nodes = np.linspace(0.0, duration, steps + 1)
 

@@ -164,6 +164,9 @@ class Sweep:
     contents: str = ""
 
     def __post_init__(self):
+        unknown = [name for name in self.strategies if name not in STRATEGIES]
+        if unknown or not self.strategies:
+            raise ScenarioError("sweep.strategies", f"must be some of {', '.join(STRATEGIES)}, got {list(self.strategies)!r}")
         if not self.contents:  # a sweep made in code guards its rows against edited files too
             object.__setattr__(self, "contents", documents_hash(self.reference))
 

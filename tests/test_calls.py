@@ -41,3 +41,28 @@ def test_map_columns_with_a_tail_gives_each_columns_own_values(paper, paper_back
         want = f(q[:, j], w[:, j], C)
         for g, x in zip(got, want):
             np.testing.assert_array_equal(g[:, j * (g.shape[1] // M) : (j + 1) * (g.shape[1] // M)], np.asarray(x))
+
+
+def test_one_backend_shared_by_threads_gives_each_the_serial_result(paper_backend):
+    """load_backend hands every caller the same backend; its buffered calls are per thread, so
+    plans and simulations run in a thread pool are bitwise those run one after another (with
+    shared wrappers they came out wrong, or the process crashed)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from rlplan import SimulationOptions, load_scenario, plan_segments, simulate_plan
+
+    cases = [load_scenario(f"paper:{case}") for case in ("III-B", "IV-A")]
+
+    def run(i):
+        s = cases[i % 2]
+        plan = plan_segments(paper_backend, s.robot.parameters(), s.q0, s.segments, s.planner)
+        sim = simulate_plan(paper_backend, s.robot.parameters(), plan, SimulationOptions())
+        return plan.status, plan.q, sim.q
+
+    serial = [run(i) for i in range(2)]
+    with ThreadPoolExecutor(2) as pool:
+        threaded = list(pool.map(run, range(6)))
+    for i, (status, q, sim_q) in enumerate(threaded):
+        assert status == serial[i % 2][0] == "ok"
+        np.testing.assert_array_equal(q, serial[i % 2][1])
+        np.testing.assert_array_equal(sim_q, serial[i % 2][2])
