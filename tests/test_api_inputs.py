@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 
-import rlplan
 from rlplan import PlanError, ScenarioError, SegmentSpec, SimulationOptions, ViaPoint, load_backend, load_scenario
 from rlplan import plan_segments, simulate_free, simulate_plan
 from rlplan.optimal import OptimalOptions, Optimum
