@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import numbers
 import os
 import re
 import shutil
@@ -27,8 +26,8 @@ from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
+from .checks import is_integer
 from .errors import BuildError, ScenarioError
 from .functions import build_functions
 from .model import kinematics_of, structure_tag
@@ -331,7 +330,7 @@ def normalized_structure(structure) -> tuple[int, ...] | SpatialStructure:
     if isinstance(structure, (str, bytes)) or not hasattr(structure, "__iter__"):
         raise ScenarioError("structure", f"must be links per arm, e.g. (3, 3), got {structure!r}")
     links = tuple(structure)
-    if not links or not all(isinstance(n, numbers.Integral) and not isinstance(n, (bool, np.bool_)) and n >= 1 for n in links):
+    if not links or not all(is_integer(n) and n >= 1 for n in links):
         raise ScenarioError("structure", f"must be links per arm, each a whole number of at least 1, e.g. (3, 3), got {structure!r}")
     return tuple(int(n) for n in links)
 

@@ -66,13 +66,21 @@ class Buffered:
         return [x.T.copy() for x in self._out]
 
 
+#: the key in ``backend.calls`` of the other threads' wrappers (a threading.local)
+_THREADS = "threads"
+
+
 def _thread_calls(backend):
     """The wrappers of this thread: a wrapper's buffers are state, so two threads sharing one
     (one backend, load_backend's cached one) would overwrite each other's arguments mid-call:
-    wrong plans, or a crash. The main thread uses ``backend.calls`` itself."""
+    wrong plans, or a crash. The main thread uses ``backend.calls`` itself; another thread's
+    wrappers live in a threading.local, and go with the thread."""
     if threading.current_thread() is threading.main_thread():
         return backend.calls
-    return backend.calls.setdefault(("thread", threading.get_ident()), {})
+    local = backend.calls.setdefault(_THREADS, threading.local())  # dict.setdefault is atomic
+    if not hasattr(local, "calls"):
+        local.calls = {}
+    return local.calls
 
 
 def buffered(backend, name: str) -> Buffered:

@@ -65,7 +65,12 @@ class Progress:
 def _scenario(args):
     from .scenario import load_scenario
 
-    return load_scenario(args.scenario, case=getattr(args, "case", None), overrides=tuple(getattr(args, "set", None) or ()))
+    try:
+        return load_scenario(args.scenario, case=getattr(args, "case", None), overrides=tuple(getattr(args, "set", None) or ()))
+    except ScenarioError as exc:
+        if exc.field == "case" and "case= names" in exc.reason:  # the flag gave it
+            raise ScenarioError("--case", exc.reason.replace("case= names", "--case names")) from None
+        raise
 
 
 def _backend(structure, args):

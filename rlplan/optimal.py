@@ -84,7 +84,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import numbers
 import signal
 import threading
 import time
@@ -96,6 +95,7 @@ import numpy as np
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .checks import is_finite, is_integer
 from .collision import clearances
 from .coordinates import coordinate_names, mask_of, max_independent
 from .errors import ScenarioError
@@ -254,23 +254,17 @@ class OptimalOptions:
         object.__setattr__(self, "capture_angular_velocity", tuple(sorted(arms)))
 
 
-def _is_integer(value) -> bool:
-    """An integer, numpy's included; not a bool."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
-
-
 def _is_arm_index(value) -> bool:
-    return _is_integer(value) and value >= 0
+    return is_integer(value) and value >= 0
 
 
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
+_is_number = is_finite
 
 
 def check_integer(options, prefix: str, name: str, low: int, high: int) -> None:
     """ScenarioError naming ``prefix.name`` unless that option is an integer in [low, high]."""
     value = getattr(options, name)
-    if not (_is_integer(value) and low <= value <= high):
+    if not (is_integer(value) and low <= value <= high):
         raise ScenarioError(f"{prefix}.{name}", f"must be an integer from {low} to {high}, got {value!r}")
 
 

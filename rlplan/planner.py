@@ -18,7 +18,6 @@ holds the base quaternion's rate, and ``v`` (with the base angular velocity) is
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from .backend import Backend
 from .calls import buffered, map_columns, schedule, with_tail
+from .checks import is_finite, is_integer, is_real
 from .coordinates import coordinate_index, coordinate_names, mask_of, xi_size
 from .errors import PlanError, ScenarioError
 from .integration import DOPRI5
@@ -112,9 +112,9 @@ class PlannerOptions:
     def __post_init__(self) -> None:
         for name in ("dt", "step", "S_min", "S_relative", "tolerance"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (is_finite(value) and value > 0):
                 raise ScenarioError(f"planner.{name}", f"must be a positive number, got {value!r}")
-        if isinstance(self.max_refinements, bool) or not (isinstance(self.max_refinements, int) and 0 <= self.max_refinements <= 30):
+        if not (is_integer(self.max_refinements) and 0 <= self.max_refinements <= 30):
             raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 30], got {self.max_refinements!r}")
 
 
@@ -400,10 +400,6 @@ def _check_dropped_rows(piece, rows: np.ndarray, row_size: float, first_joint: i
 MAX_STEPS = 10_000_000
 
 
-def _is_real(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
 def _check_types(spec: SegmentSpec, field_name: str) -> None:
     """A SegmentSpec made in code has what a scenario file's reader would have given it: names
     in a list, via points in a list, finite numbers (a NaN end would surface as a 'singular'
@@ -412,18 +408,18 @@ def _check_types(spec: SegmentSpec, field_name: str) -> None:
         raise ScenarioError(f"{field_name}.independent", f"must be a list of coordinate names, got {spec.independent!r}")
     if not isinstance(spec.via, (list, tuple)) or not all(isinstance(v, ViaPoint) for v in spec.via):
         raise ScenarioError(f"{field_name}.via", f"must be a list of ViaPoint, got {spec.via!r}")
-    if not (_is_real(spec.duration) and math.isfinite(spec.duration) and spec.duration > 0):
+    if not (is_real(spec.duration) and math.isfinite(spec.duration) and spec.duration > 0):
         raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
     tables = [(f"{field_name}.{name}", getattr(spec, name) or {}) for name in ("end", "end_velocity", "start_velocity")]
     for j, via in enumerate(spec.via):
-        if not (_is_real(via.time) and math.isfinite(via.time)):
+        if not (is_real(via.time) and math.isfinite(via.time)):
             raise ScenarioError(f"{field_name}.via[{j}].time", f"must be a number of seconds, got {via.time!r}")
         tables += [(f"{field_name}.via[{j}].position", via.position), (f"{field_name}.via[{j}].velocity", via.velocity)]
     for where, table in tables:
         if not isinstance(table, Mapping):
             raise ScenarioError(where, f"must be a table of coordinate = value, got {table!r}")
         for key, value in table.items():
-            if not (_is_real(value) and math.isfinite(value)):
+            if not (is_real(value) and math.isfinite(value)):
                 raise ScenarioError(f"{where}.{key}", f"must be a finite number, got {value!r}")
     for key, profile in (spec.profiles or {}).items():
         if key not in spec.independent:

@@ -8,12 +8,12 @@ so one build serves every robot of the same structure.
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import is_real
 from .errors import ScenarioError
 
 #: parameters per link in ``p``: length, mass, inertia about the CoM, CoM distance from the joint
@@ -30,7 +30,7 @@ def _require(condition: bool, field_name: str, reason: str) -> None:
 
 
 def _finite(value: float, field_name: str) -> float:
-    _require(isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)), field_name, f"must be a number, got {value!r}")
+    _require(is_real(value), field_name, f"must be a number, got {value!r}")
     _require(math.isfinite(value), field_name, f"must be finite, got {value!r}")
     return float(value)
 

@@ -185,6 +185,9 @@ class Scenario:
     def duration(self) -> float:
         return sum(s.duration for s in self.segments)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q0", _read_only(self.q0))  # also through dataclasses.replace
+
 
 def _robot_kind(table, path="robot") -> str:
     kind = table.get("kind", "planar") if isinstance(table, Mapping) else "planar"
@@ -689,7 +692,7 @@ def build_scenario(resolved: dict) -> Scenario:
         name=_string(t.get("name", "scenario"), "name"),
         case=_string(t.get("case", ""), "case"),
         description=_string(t.get("description", ""), "description"),
-        robot=robot, object=obj, base_pose=base_pose, q0=_read_only(q0), segments=segments,
+        robot=robot, object=obj, base_pose=base_pose, q0=q0, segments=segments,
         planner=planner, control=_control(t.get("control", {})),
         resolved=resolved, hash=scenario_hash(resolved),
         optimal=optimal_options(t.get("optimal", {}), robot.structure, sum(segment.duration for segment in segments)),
@@ -786,6 +789,9 @@ class SpatialScenario:
     resolved: dict = field(repr=False)
     hash: str = ""
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q0", _read_only(self.q0))  # as Scenario's
+
 
 def _quaternion(value, path: str) -> tuple[float, float, float, float]:
     quat = np.array(_vector(value, path, 4))
@@ -855,6 +861,6 @@ def load_spatial_scenario(reference: str | Path, overrides: tuple[str, ...] = ()
         raise ScenarioError("capture_time", f"must be positive, got {capture_time}")
     return SpatialScenario(
         name=_string(t["name"], "name"), description=_string(t.get("description", ""), "description"), robot=robot,
-        object=_tumbling_object(t["object"], len(robot.arms)), q0=_read_only(_spatial_start(t["start"], robot)), capture_time=capture_time,
+        object=_tumbling_object(t["object"], len(robot.arms)), q0=_spatial_start(t["start"], robot), capture_time=capture_time,
         resolved=resolved, hash=scenario_hash(resolved),
     )

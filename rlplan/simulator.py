@@ -16,13 +16,13 @@ rate of q) becomes the start velocity through ``velocity_of_rate``.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .backend import Backend
 from .calls import buffered, map_columns
+from .checks import is_integer
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
@@ -55,7 +55,7 @@ class SimulationOptions:
                 raise ScenarioError(f"control.{name}", f"must be a non-negative number, got {value!r}")
         for name, low in (("substeps", 1), ("max_refinements", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+            if not is_integer(value) or value < low:
                 raise ScenarioError(f"simulation.{name}", f"must be an integer of at least {low}, got {value!r}")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise ScenarioError("simulation.tolerance", f"must be positive, got {self.tolerance!r}")

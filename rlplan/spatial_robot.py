@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import is_integer
 from .robot import _finite, _positive, _require, joint_slices, parameter_names
 from .robot import Base as PlanarBase
 from .robot import Robot as PlanarRobot
@@ -51,8 +52,9 @@ class SpatialStructure:
     links: tuple[int, ...]
 
     def __post_init__(self) -> None:
-        _require(len(self.links) >= 1 and all(isinstance(n, int) and n >= 1 for n in self.links),
+        _require(len(self.links) >= 1 and all(is_integer(n) and n >= 1 for n in self.links),
                  "structure", f"needs at least one arm of at least one link, got {self.links!r}")
+        object.__setattr__(self, "links", tuple(int(n) for n in self.links))  # plain ints: the structure keys caches
 
     def __iter__(self):
         return iter(self.links)

@@ -5,15 +5,17 @@ its back."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from rlplan import PlanError, ScenarioError, SegmentSpec, SimulationOptions, ViaPoint, load_backend, load_scenario
+from rlplan import PlannerOptions, PlanError, ScenarioError, SegmentSpec, SimulationOptions, ViaPoint, load_backend, load_scenario
 from rlplan import plan_segments, simulate_free, simulate_plan
 from rlplan.optimal import OptimalOptions, Optimum
 from rlplan.robot import Arm, Link
+from rlplan.spatial_robot import SpatialStructure
 from rlplan.sweep import Axis, Sweep
 
 TASK = ("ee1.x", "ee1.y", "ee2.x", "ee2.y")
@@ -69,6 +71,8 @@ def test_numpy_numbers_are_numbers_and_bools_are_not(paper_backend, iii_b):
     assert OptimalOptions(intervals=np.int64(12)).intervals == 12 and type(OptimalOptions(intervals=np.int64(12)).intervals) is int
     assert SimulationOptions(substeps=np.int64(2)).substeps == 2
     assert Link(np.float32(1.0), 10.0, 1.0, 0.5).length == 1.0
+    assert PlannerOptions(dt=np.float32(0.01), max_refinements=np.int64(3)).max_refinements == 3
+    assert SpatialStructure((np.int64(7), 7)).links == (7, 7) and type(SpatialStructure((np.int64(7), 7)).links[0]) is int
     for make, field in ((lambda: SimulationOptions(substeps=True), "simulation.substeps"),
                         (lambda: SimulationOptions(max_refinements=-1), "simulation.max_refinements"),
                         (lambda: SimulationOptions(max_refinements=2.5), "simulation.max_refinements"),
@@ -124,6 +128,10 @@ def test_what_a_caller_holds_cannot_change_a_scenario_or_a_robot():
     s = load_scenario("paper:III-B")
     with pytest.raises(ValueError, match="read-only"):
         s.q0[:] = 0.0
+    mine = np.zeros(9)
+    variant = dataclasses.replace(s, q0=mine)
+    mine[0] = 1.0  # the caller's array, not the scenario's
+    assert variant.q0[0] == 0.0 and not variant.q0.flags.writeable
     assert s == s and s != load_scenario("paper:III-B") and len({s, s}) == 1  # identity, not a ValueError
     links = [Link(1.0, 10.0, 1.0, 0.5), Link(1.0, 10.0, 1.0, 0.5)]
     arm = Arm("a", (0.0, 0.5), 0.0, links)

@@ -66,3 +66,6 @@ def test_one_backend_shared_by_threads_gives_each_the_serial_result(paper_backen
         assert status == serial[i % 2][0] == "ok"
         np.testing.assert_array_equal(q, serial[i % 2][1])
         np.testing.assert_array_equal(sim_q, serial[i % 2][2])
+    # the threads' wrappers went with them: none is kept in the backend's own table
+    assert all(isinstance(key, str) for key in paper_backend.calls)
+    assert not hasattr(paper_backend.calls["threads"], "calls")  # this, the main thread, never had any there

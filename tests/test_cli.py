@@ -698,3 +698,8 @@ def test_the_final_window_is_checked_with_the_intervals_a_flag_sets(capsys, tmp_
     assert line.startswith("rlplan: optimal.final: must be a whole number of intervals (17.1429 s each)")
     with pytest.raises(AssertionError, match="work started"):
         main(["optimize", "paper:III-C", "--set", "optimal.final=15", "--intervals", "8", "--out", str(tmp_path / "o.npz")])
+
+
+def test_a_case_given_by_name_and_by_flag_must_agree(capsys):
+    line = failure_line(run_main(capsys, "check", "paper:III-B", "--case", "III-C"), 2)
+    assert line == "rlplan: --case: paper:III-B names case 'III-B', and --case names 'III-C': give one"
