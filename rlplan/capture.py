@@ -29,7 +29,8 @@ from . import spatial as kin
 from .backend import Backend, load_backend
 from .errors import ScenarioError
 from .model import base_rates
-from .optimal import _interrupts_recorded, _is_number, check_integer, check_non_negative
+from .checks import is_finite
+from .optimal import _interrupts_recorded, check_integer, check_non_negative
 from .plan import Plan, norms
 from .profiles import Quintic
 from .scenario import SpatialScenario
@@ -308,7 +309,7 @@ class CaptureOptions:
         check_integer(self, "capture", "intervals", 2, 200)
         check_integer(self, "capture", "degree", 1, 9)
         check_non_negative(self, "capture", ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"))
-        if not (_is_number(self.dt) and self.dt > 0):
+        if not (is_finite(self.dt) and self.dt > 0):
             raise ScenarioError("capture.dt", f"must be a positive number of seconds, got {self.dt!r}")
 
 

@@ -8,6 +8,8 @@ import numbers
 
 import numpy as np
 
+from .errors import PlanError
+
 
 def is_integer(value) -> bool:
     """An integer of Python or numpy; not a bool."""
@@ -22,3 +24,11 @@ def is_real(value) -> bool:
 def is_finite(value) -> bool:
     """A finite real number (``is_real``)."""
     return is_real(value) and math.isfinite(value)
+
+
+def finite_vector(name: str, value, size: int, what: str) -> np.ndarray:
+    """``value`` as ``size`` floats; PlanError naming ``name`` and ``what`` it holds otherwise."""
+    array = np.asarray(value, dtype=float)
+    if array.shape != (size,) or not np.all(np.isfinite(array)):
+        raise PlanError(f"{name} must be {size} finite numbers ({what}), got {value!r}")
+    return array

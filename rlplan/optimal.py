@@ -229,22 +229,22 @@ class OptimalOptions:
             raise ScenarioError("optimal.mu_strategy", f"must be 'monotone' or 'adaptive', got {self.mu_strategy!r}")
         if self.objective not in ("energy", "kinetic"):
             raise ScenarioError("optimal.objective", f"must be 'energy' or 'kinetic', got {self.objective!r}")
-        if self.final is not None and not (_is_number(self.final) and self.final > 0):
+        if self.final is not None and not (is_finite(self.final) and self.final > 0):
             raise ScenarioError("optimal.final", f"must be a positive number of seconds, got {self.final!r}")
-        if self.J_margin_path is not None and not (_is_number(self.J_margin_path) and self.J_margin_path >= 0):
+        if self.J_margin_path is not None and not (is_finite(self.J_margin_path) and self.J_margin_path >= 0):
             raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
-        if self.pd_base_rate is not None and not (_is_number(self.pd_base_rate) and self.pd_base_rate > 0):
+        if self.pd_base_rate is not None and not (is_finite(self.pd_base_rate) and self.pd_base_rate > 0):
             raise ScenarioError("optimal.pd_base_rate",
                                 f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
         # IPOPT refuses a zero tolerance or time limit only once the NLP is built
         for name in ("mu_init", "max_time", "tolerance"):
-            if not (_is_number(getattr(self, name)) and getattr(self, name) > 0):
+            if not (is_finite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ScenarioError(f"optimal.{name}", f"must be a positive number, got {getattr(self, name)!r}")
         check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight"))
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
         for arm, angle in self.orientation.items():
-            if not (_is_arm_index(arm) and _is_number(angle)):
+            if not (_is_arm_index(arm) and is_finite(angle)):
                 raise ScenarioError(f"optimal.orientation.{arm}", f"must map an arm index to an angle (rad), got {angle!r}")
         arms = self.capture_angular_velocity
         if not (isinstance(arms, (tuple, list)) and all(_is_arm_index(a) for a in arms)):
@@ -258,8 +258,6 @@ def _is_arm_index(value) -> bool:
     return is_integer(value) and value >= 0
 
 
-_is_number = is_finite
-
 
 def check_integer(options, prefix: str, name: str, low: int, high: int) -> None:
     """ScenarioError naming ``prefix.name`` unless that option is an integer in [low, high]."""
@@ -272,7 +270,7 @@ def check_non_negative(options, prefix: str, names: tuple[str, ...]) -> None:
     """ScenarioError naming the first of ``names`` that is not a non-negative finite number."""
     for name in names:
         value = getattr(options, name)
-        if not (_is_number(value) and value >= 0):
+        if not (is_finite(value) and value >= 0):
             raise ScenarioError(f"{prefix}.{name}", f"must be a non-negative number, got {value!r}")
 
 
@@ -299,7 +297,7 @@ class Optimum:
         arrays = [np.array(a, dtype=float) for a in (self.phi, self.phi_dot, self.phi_ddot)]  # copies: a caller's edit stays theirs
         if arrays[0].ndim != 2 or arrays[0].shape[0] < 2 or any(a.shape != arrays[0].shape for a in arrays):
             raise ScenarioError("warm_start", "an optimum's nodes are three (N+1, n) arrays of one shape")
-        if not all(np.isfinite(a).all() for a in arrays) or not _is_number(self.energy):
+        if not all(np.isfinite(a).all() for a in arrays) or not is_finite(self.energy):
             raise ScenarioError("warm_start", "an optimum's nodes and energy must be finite numbers")
         for name, a in zip(("phi", "phi_dot", "phi_ddot"), arrays):
             a.flags.writeable = False

@@ -25,7 +25,7 @@ import numpy as np
 
 from .backend import Backend
 from .calls import buffered, map_columns, schedule, with_tail
-from .checks import is_finite, is_integer, is_real
+from .checks import finite_vector, is_finite, is_integer
 from .coordinates import coordinate_index, coordinate_names, mask_of, xi_size
 from .errors import PlanError, ScenarioError
 from .integration import DOPRI5
@@ -408,18 +408,18 @@ def _check_types(spec: SegmentSpec, field_name: str) -> None:
         raise ScenarioError(f"{field_name}.independent", f"must be a list of coordinate names, got {spec.independent!r}")
     if not isinstance(spec.via, (list, tuple)) or not all(isinstance(v, ViaPoint) for v in spec.via):
         raise ScenarioError(f"{field_name}.via", f"must be a list of ViaPoint, got {spec.via!r}")
-    if not (is_real(spec.duration) and math.isfinite(spec.duration) and spec.duration > 0):
+    if not (is_finite(spec.duration) and spec.duration > 0):
         raise ScenarioError(f"{field_name}.duration", f"must be positive, got {spec.duration!r}")
     tables = [(f"{field_name}.{name}", getattr(spec, name) or {}) for name in ("end", "end_velocity", "start_velocity")]
     for j, via in enumerate(spec.via):
-        if not (is_real(via.time) and math.isfinite(via.time)):
+        if not is_finite(via.time):
             raise ScenarioError(f"{field_name}.via[{j}].time", f"must be a number of seconds, got {via.time!r}")
         tables += [(f"{field_name}.via[{j}].position", via.position), (f"{field_name}.via[{j}].velocity", via.velocity)]
     for where, table in tables:
         if not isinstance(table, Mapping):
             raise ScenarioError(where, f"must be a table of coordinate = value, got {table!r}")
         for key, value in table.items():
-            if not (is_real(value) and math.isfinite(value)):
+            if not is_finite(value):
                 raise ScenarioError(f"{where}.{key}", f"must be a finite number, got {value!r}")
     for key, profile in (spec.profiles or {}).items():
         if key not in spec.independent:
@@ -474,12 +474,8 @@ def plan_segments(
     structure = backend.structure
     n_q = kinematics_of(structure).BASE_CONFIGURATION_DOF + sum(structure)
     p = checked_parameters(structure, p)
-    q0 = np.asarray(q0, dtype=float)
-    if q0.shape != (n_q,) or not np.all(np.isfinite(q0)):
-        raise PlanError(f"q0 must be {n_q} finite numbers (base pose and joint angles), got {q0!r}")
-    qdot = np.zeros(n_q) if qdot0 is None else np.asarray(qdot0, dtype=float)
-    if qdot.shape != (n_q,) or not np.all(np.isfinite(qdot)):
-        raise PlanError(f"qdot0 must be {n_q} finite numbers (the rate of q0), got {qdot0!r}")
+    q0 = finite_vector("q0", q0, n_q, "base pose and joint angles")
+    qdot = np.zeros(n_q) if qdot0 is None else finite_vector("qdot0", qdot0, n_q, "the rate of q0")
     if not segments:
         raise ScenarioError("segments", "a plan needs at least one segment")
     q, t_offset = q0, 0.0

@@ -22,7 +22,7 @@ import numpy as np
 
 from .backend import Backend
 from .calls import buffered, map_columns
-from .checks import is_integer
+from .checks import finite_vector, is_finite, is_integer
 from .errors import PlanError, ScenarioError
 from .functions import CHUNK_STEPS
 from .integration import DOPRI5
@@ -354,12 +354,10 @@ def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: 
     """Torque-free motion from (q0, v0) for ``duration`` s, sampled every ``dt`` s."""
     kin = kinematics_of(backend.structure)
     n = sum(backend.structure)
-    for name, value, size in (("q0", q0, kin.BASE_CONFIGURATION_DOF + n), ("v0", v0, kin.BASE_DOF + n)):
-        value = np.asarray(value, dtype=float)
-        if value.shape != (size,) or not np.all(np.isfinite(value)):
-            raise PlanError(f"{name} must be {size} finite numbers for this robot, got {value!r}")
+    q0 = finite_vector("q0", q0, kin.BASE_CONFIGURATION_DOF + n, "the base pose and the joint angles")
+    v0 = finite_vector("v0", v0, kin.BASE_DOF + n, "the base twist and the joint rates")
     for name, value in (("duration", duration), ("dt", dt)):
-        if not (math.isfinite(value) and value > 0):
+        if not (is_finite(value) and value > 0):
             raise PlanError(f"{name} must be a positive number of seconds, got {value!r}")
     p = checked_parameters(backend.structure, p)
     steps = max(1, round(duration / dt))
@@ -368,6 +366,6 @@ def simulate_free(backend: Backend, p: np.ndarray, q0, v0, duration: float, dt: 
     def reference(interval, s):
         return np.zeros((len(interval), 3 * n))
 
-    y0 = np.concatenate([np.asarray(q0, float), np.asarray(v0, float)])
+    y0 = np.concatenate([q0, v0])
     Y, Tau, step_error, substeps = _run(backend, y0, t_nodes, reference, options, _constants(options, n, p))
     return _observe(backend, p, t_nodes, Y, Tau, None, options.law, substeps, step_error, None)

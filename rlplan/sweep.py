@@ -374,6 +374,8 @@ def _random(value, path: str, seed: tuple[int, int]) -> tuple[float, ...]:
 def _check_fields(sweep: Sweep) -> None:
     """Build the scenario for every listed value (grids and random axes: their two extremes),
     the other axes at their first value, so a refused field fails here and not in every case."""
+    from .optimal import final_intervals
+
     first = [(axis.field, axis.values[0]) for axis in sweep.axes]
     for i, axis in enumerate(sweep.axes):
         if axis.source == "values":
@@ -384,8 +386,6 @@ def _check_fields(sweep: Sweep) -> None:
             assignments = tuple((axis.field, value) if k == i else a for k, a in enumerate(first))
             scenario = _refused_as(where, lambda: case_scenario(sweep.reference, assignments))
             if "optimal" in sweep.strategies:  # its closing window must be whole intervals of that case's
-                from .optimal import final_intervals
-
                 _refused_as(where, lambda: final_intervals(scenario.optimal, scenario.duration))
 
 
@@ -669,10 +669,11 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     out_dir.mkdir(parents=True, exist_ok=True)
     results, columns = out_dir / RESULTS_NAME, sweep.columns
     done = read_results(results, columns)
+    every = sweep.cases()
     distinct: dict[str, Case] = {}  # the cases of one key (``read_assignments``) are planned once
-    for case in sweep.cases():
+    for case in every:
         distinct.setdefault(case.key, case)
-    cases, shared = tuple(distinct.values()), len(sweep.cases()) - len(distinct)
+    cases, shared = tuple(distinct.values()), len(every) - len(distinct)
     pending = [c for c in cases if c.key not in done]
     reused = len(cases) - len(pending)
     own = executor is None and bool(pending)
