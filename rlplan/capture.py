@@ -30,6 +30,7 @@ from .backend import Backend, load_backend
 from .errors import ScenarioError
 from .model import base_rates
 from .checks import is_finite
+from .formatting import formatted
 from .optimal import _interrupts_recorded, check_integer, check_non_negative
 from .plan import Plan, norms
 from .profiles import Quintic
@@ -348,7 +349,7 @@ class CaptureResult:
         if self.success or self.plan is not None:
             errors = ", ".join(f"{name} {value:.1e}" for name, value in self.capture_error.items())
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in {self.solve_seconds:.1f} s "
-                    f"({self.intervals} intervals), min S {self.min_S:.3g}, clearance {self.min_clearance:.3f} m; "
+                    f"({self.intervals} intervals), min S {self.min_S:.3g}, clearance {formatted(self.min_clearance, '{:.3f}')} m; "
                     f"capture errors {errors}")
         worst = "; ".join(f"{name} by {worst:.3g} at {where}" for name, worst, where in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"

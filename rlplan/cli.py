@@ -12,7 +12,6 @@ import argparse
 import csv
 import io
 import logging
-import math
 import os
 import platform
 import sys
@@ -23,6 +22,7 @@ import numpy as np
 
 from . import __version__
 from .errors import BuildError, PlanError, ResultFileError, RlplanError, ScenarioError
+from .formatting import formatted
 
 EXIT_OK, EXIT_INPUT, EXIT_SINGULAR, EXIT_INFEASIBLE, EXIT_BUILD, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
 log = logging.getLogger("rlplan")
@@ -294,14 +294,10 @@ def _print_limits(args, label: str, uses) -> None:
 
 
 def _cell(value, fmt: str) -> str:
-    """``value`` formatted; "-" for none; a rounding to zero without its sign (a grasp's clearance
-    of -1e-14 m is 0.000, not -0.000, which reads as a contact)."""
+    """``value`` formatted (``formatted``: a rounding to zero without its sign); "-" for none."""
     if value is None or value == "":
         return "-"
-    text = fmt.format(value)
-    if isinstance(value, float) and math.isfinite(value) and text.startswith("-") and float(text) == 0.0:
-        return text[1:]
-    return text
+    return formatted(value, fmt)
 
 
 def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:

@@ -54,6 +54,7 @@ If the verified plan still collides between those points, the NLP is solved agai
 solution with the margins at every interval's quarter points, and then, while it collides,
 with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
 more solves at most). A refinement that fails leaves the last verified plan as the answer.
+Every re-solve starts from the previous solve's solution and its multipliers (``_multipliers``).
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -99,6 +100,7 @@ from .checks import is_finite, is_integer
 from .collision import clearances
 from .coordinates import coordinate_names, mask_of, max_independent
 from .errors import ScenarioError
+from .formatting import formatted
 from .ik import arm_ik
 from .limits import QUANTITIES, LimitUse, has_limits, joint_shares, plan_limit_uses, plan_torques
 from .model import base_rates, partitioned_rates
@@ -377,7 +379,7 @@ class OptimalResult:
         if self.success:
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in "
                     f"{self.solve_seconds:.2f} s ({self.intervals} intervals{f', {self.refinements} refinements' if self.refinements else ''}), min S {self.min_S:.4g}, "
-                    f"clearance {self.min_clearance:.3f} m"
+                    f"clearance {formatted(self.min_clearance, '{:.3f}')} m"
                     + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s")
                     + "".join(f"; {use.describe()}" for use in self.limits))
         if self.plan is not None and not self.binding:  # IPOPT converged; the status says what the verification found
@@ -1128,7 +1130,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
-                              refine=attempt > 0 or from_optimum)
+                              refine=attempt > 0 or from_optimum, previous=rounds[-1] if rounds else None)
         if solved.success:
             Y, A = _split(solved.x, n, N)
             plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - closing, angular)
@@ -1223,6 +1225,9 @@ class _Round:
     pd_omega: float = float("nan")
     #: the shares of the joints' limits the verified plan uses
     limits: tuple[LimitUse, ...] = ()
+    #: the solution's multipliers of the constraints and of the variables' bounds
+    lam_g: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
 
     @property
     def within_limits(self) -> bool:
@@ -1238,20 +1243,50 @@ class _Round:
         return out
 
 
-def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool) -> _Round:
+def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
+    """A solve's multipliers (``lam_g0``, ``lam_x0``) as the start of a refinement on ``nlp``:
+    a group of rows both problems have keeps its values, and so do the margin rows at a point
+    both impose them at; a row the refinement adds (the margins at the quarter points, the PD
+    jumps) starts at zero. IPOPT's warm start otherwise begins every multiplier at zero.
+    Measured 2026-12-23 on III-C: from strategy B the first refinement (margins at the quarter
+    points) took 19 iterations instead of 386 (stopped by the 60 s limit, so the start from B
+    failed), and the start from B then succeeded in 118 iterations, 9.2 s; from A, 152
+    iterations, 13.0 s, instead of 184, 15.8 s, to the same optimum."""
+    old, lam = previous.nlp, np.zeros(max(b for _, b in nlp.rows.values()))
+    for name, (a, b) in nlp.rows.items():
+        if name not in old.rows:
+            continue
+        start, end = old.rows[name]
+        if name == "margins":  # a point's rows are contiguous (the map's columns, stacked)
+            per_point = (b - a) // len(nlp.margin_points)
+            at = {w: i for i, w in enumerate(nlp.margin_points)}
+            for i, w in enumerate(old.margin_points):
+                if w in at:
+                    j = at[w]
+                    lam[a + j * per_point : a + (j + 1) * per_point] = previous.lam_g[start + i * per_point : start + (i + 1) * per_point]
+        else:
+            lam[a:b] = previous.lam_g[start:end]
+    return {"lam_g0": lam, "lam_x0": previous.lam_x}
+
+
+def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool,
+                 previous: _Round | None = None) -> _Round:
+    """One IPOPT solve; a refinement (``refine``) after the solve ``previous`` starts from its multipliers too."""
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
                      float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)))
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
-        solution = solver(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        start = _multipliers(previous, nlp) if refine and previous is not None else {}
+        solution = solver(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **start)
     if interrupted:  # CasADi turns Ctrl-C inside IPOPT into a failed solve: hand it back to the caller
         raise KeyboardInterrupt
     seconds = time.perf_counter() - started
     stats = solver.stats()
     return _Round(nlp, P, np.asarray(solution["x"]).ravel(), np.asarray(solution["g"]).ravel(), lbg, ubg,
                   float(solution["f"]), str(stats.get("return_status", "unknown")), bool(stats.get("success", False)),
-                  iterations(stats), seconds)
+                  iterations(stats), seconds, lam_g=np.asarray(solution["lam_g"]).ravel(),
+                  lam_x=np.asarray(solution["lam_x"]).ravel())
 
 
 def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:

@@ -223,6 +223,57 @@ def test_a_neighbouring_case_starts_from_the_optimum_and_converges_in_a_few_iter
     assert info.value.field == "warm_start" and "12 intervals" in str(info.value)
 
 
+def test_the_iii_c_optimum_is_reached_from_strategy_b(iii_c_optimum, paper_backend):
+    """A start from strategy B, feasible at 18 times the optimum's energy: its first solve's plan
+    collides between the NLP's points, and the refinements (which start from the previous
+    solve's multipliers) end clear. Before they did, the first refinement ran to the time limit
+    and the start from B failed."""
+    scenario, strategies, from_c = iii_c_optimum
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["B"],
+                      warm_label="B")
+    assert result.success and result.refinements >= 1, result.describe()
+    assert np.max(result.plan.residual) < 1e-10 and result.pd_max_omega_base <= 1e-5
+    from rlplan.collision import clearances
+
+    assert clearances(result.plan, scenario, paper_backend).collision_free
+    assert result.energy < plan_energy(paper_backend, scenario.robot.parameters(), strategies["B"]) / 5
+
+
+def test_the_summary_prints_a_grasps_clearance_as_zero_not_minus_zero(iii_c_optimum):
+    _, _, result = iii_c_optimum
+    assert "clearance 0.000 m" in dataclasses.replace(result, min_clearance=-1e-14).describe()
+    assert "clearance -0.013 m" in dataclasses.replace(result, min_clearance=-0.013).describe()
+
+
+def test_a_refinement_starts_from_the_previous_solves_multipliers():
+    """Rows both problems have keep their multipliers (the margins by the point they are at);
+    rows only the refinement has (the quarter points, the PD jumps) start at zero."""
+    from rlplan.optimal import _multipliers, _nlp, _Round
+
+    first, dense = _nlp((3, 3), 6, 1, False), _nlp((3, 3), 6, 1, True, pd_jump=True)
+    rows = max(b for _, b in first.rows.values())
+    lam_g, lam_x = np.arange(1.0, rows + 1.0), np.arange(first.problem["x"].numel()) / 7.0
+    previous = _Round(first, None, None, None, None, None, 0.0, "Solve_Succeeded", True, 1, 0.0, lam_g=lam_g, lam_x=lam_x)
+    start = _multipliers(previous, dense)
+    assert start["lam_x0"] is lam_x and len(start["lam_g0"]) == max(b for _, b in dense.rows.values())
+    for name, (a, b) in dense.rows.items():
+        got = start["lam_g0"][a:b]
+        if name == "pd_jump":
+            assert not got.any()
+        elif name == "margins":
+            per = len(first.node_names)
+            got = got.reshape(-1, per)
+            old = lam_g[slice(*first.rows["margins"])].reshape(-1, per)
+            for j, w in enumerate(dense.margin_points):
+                expected = old[first.margin_points.index(w)] if w in first.margin_points else 0.0
+                np.testing.assert_array_equal(got[j], expected, err_msg=f"margins at {w}")
+            assert len(dense.margin_points) == 2 * len(first.margin_points)
+        else:
+            np.testing.assert_array_equal(got, lam_g[slice(*first.rows[name])], err_msg=name)
+    again = _multipliers(dataclasses.replace(previous, nlp=dense, lam_g=start["lam_g0"]), dense)
+    np.testing.assert_array_equal(again["lam_g0"], start["lam_g0"])  # onto the same rows: unchanged
+
+
 def test_an_optimum_round_trips_through_its_file_form(iii_c_optimum):
     """``rlplan optimize`` saves the nodes with the plan, for ``--warm-start FILE``."""
     import json
