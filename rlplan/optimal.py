@@ -1250,8 +1250,8 @@ def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
     jumps) starts at zero. IPOPT's warm start otherwise begins every multiplier at zero.
     Measured 2026-12-23 on III-C: from strategy B the first refinement (margins at the quarter
     points) took 19 iterations instead of 386 (stopped by the 60 s limit, so the start from B
-    failed), and the start from B then succeeded in 118 iterations, 9.2 s; from A, 152
-    iterations, 13.0 s, instead of 184, 15.8 s, to the same optimum."""
+    failed), and the start from B then succeeded in 118 iterations, 9.2-9.5 s; from A, 152
+    iterations, 13.0-14.4 s, instead of 184, 15.8 s, to the same optimum."""
     old, lam = previous.nlp, np.zeros(max(b for _, b in nlp.rows.values()))
     for name, (a, b) in nlp.rows.items():
         if name not in old.rows:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -15,6 +15,14 @@ def norms(x: np.ndarray, axis: int) -> np.ndarray:
     underflow at residuals near 1e-160, and a single entry gives exactly its absolute value
     (the planar figures are unchanged)."""
     return np.hypot.reduce(np.abs(x), axis=axis)
+
+
+def read_only(record) -> None:
+    """Every array of the dataclass ``record`` made read-only in place."""
+    for item in fields(record):
+        value = getattr(record, item.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -88,6 +96,13 @@ class Plan:
     clearance: "object | None" = field(default=None)
     arm_links: tuple[int, ...] = ()
     base_dof: int = 3
+
+    def __post_init__(self) -> None:
+        # read-only, not copied (a 120,001-point plan's arrays are tens of MB): a plan is a
+        # record, and an edit through one reference must not change what others hold
+        read_only(self)
+        if self.stop is not None:
+            read_only(self.stop)
 
     @property
     def ok(self) -> bool:

@@ -139,6 +139,25 @@ def test_what_a_caller_holds_cannot_change_a_scenario_or_a_robot():
     assert len(arm.links) == 2 and isinstance(arm.links, tuple)
 
 
+def test_a_plan_is_a_record_no_caller_can_edit(paper_backend, iii_b, tmp_path):
+    """Planned, stopped early, or loaded from its file: every array of a plan is read-only."""
+    from rlplan.results import load_plan, save_plan
+
+    s, p, plan = iii_b
+    c = load_scenario("paper:III-C")
+    stopped = plan_segments(paper_backend, p, c.q0, c.segments, c.planner)  # the baseline's singularity at 62.1 s
+    assert stopped.stop is not None
+    loaded = load_plan(save_plan(plan, tmp_path / "plan.npz"))
+    for record in (plan, stopped, loaded, stopped.stop):
+        arrays = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)
+                  if isinstance(getattr(record, f.name), np.ndarray)}
+        assert arrays and not any(a.flags.writeable for a in arrays.values()), type(record).__name__
+    with pytest.raises(ValueError, match="read-only"):
+        plan.q[0, 0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        plan.phi[:] += 1.0  # a view of q
+
+
 def test_a_case_given_twice_must_agree():
     assert load_scenario("paper:III-C", case="III-C").case == load_scenario("paper:III-C").case
     with pytest.raises(ScenarioError, match=r"case: paper:III-B names case 'III-B', and case= names 'III-C'"):
