@@ -54,7 +54,16 @@ If the verified plan still collides between those points, the NLP is solved agai
 solution with the margins at every interval's quarter points, and then, while it collides,
 with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
 more solves at most). A refinement that fails leaves the last verified plan as the answer.
-Every re-solve starts from the previous solve's solution and its multipliers (``_multipliers``).
+Every re-solve starts from the previous solve's solution. A refinement (margins at more points,
+a clearance backed off, a joint's limit lowered: the optimum moves a little) also starts from
+its multipliers (``_multipliers``) and a small barrier; one that fails (within
+REFINE_ITERATIONS) is solved again from the same start with a first solve's barrier
+(``FIRST_SOLVE``). A re-solve for the PD target starts with a first solve's barrier: it lowers
+the estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows,
+so its start may violate them widely, and a small barrier there wandered (to the 60 s limit on
+the shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on those 25 cases: 18 within
+every target and 6 over the PD target, against 14 and 10 with every re-solve at a small barrier
+from zero multipliers and three re-solves (README).
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -121,8 +130,14 @@ LINK_FRACTIONS = tuple(np.linspace(0.0, 1.0, 9))
 #: points in the hand's last stretch, which may come within the margin of the object (it grasps
 #: it) but not into it
 TIP_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
-#: solves after the first when its plan collides between the constraint points (see ``optimize``)
-REFINEMENTS = 3
+#: solves after the first when its plan collides between the constraint points, turns the base
+#: too fast under PD or exceeds a limit, or when a re-solve fails and is solved again with a
+#: first solve's barrier (see ``optimize``)
+REFINEMENTS = 4
+#: IPOPT's iterations for a re-solve from the multipliers: they converge in 8 to 35 on III-C
+#: and the sweep; one that wanders (386 iterations to the 60 s limit from strategy B before the
+#: multipliers) is stopped early and solved again with a first solve's barrier
+REFINE_ITERATIONS = 100
 #: m added to a violated clearance beyond twice the depth found (``_backed_off``)
 BACK_OFF = 1e-3
 #: the name of the end-effector point's own clearance row: it touches the grapple point at capture
@@ -842,7 +857,7 @@ def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Functio
 
 @lru_cache(maxsize=16)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
-            mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = ()) -> ca.Function:
+            mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = (), max_iter: int = 3000) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     making it, and given ``_derivatives`` so that a solver of the same NLP with other options
@@ -854,7 +869,7 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive, **FIRST_SOLVE}
     return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp, fixed), "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
-        "max_iter": 3000, "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier,
+        "max_iter": int(max_iter), "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier,
         # IPOPT would compute the fixed variables' bound multipliers from the Jacobian's columns,
         # which ``_derivatives`` leaves out: zero them instead (nothing here reads them)
         "fixed_variable_treatment": "make_parameter_nodual"}})
@@ -1123,14 +1138,17 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     target = _pd_bound(scenario, options)
     limited = has_limits(scenario.robot)
     rounds: list[_Round] = []
-    dense = jumps = False
+    dense = jumps = restart = False
     for attempt in range(1 + REFINEMENTS):
         nlp = _nlp(structure, N, closing, dense, options.J_margin_path is not None, target is not None, limited, jumps,
                    angular)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
+        refine = (attempt > 0 or from_optimum) and not restart
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
-                              refine=attempt > 0 or from_optimum, previous=rounds[-1] if rounds else None)
+                              refine=refine, previous=rounds[-1] if rounds else None,
+                              max_iter=REFINE_ITERATIONS if refine and attempt > 0 else 3000)
+        restart = False
         if solved.success:
             Y, A = _split(solved.x, n, N)
             plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - closing, angular)
@@ -1140,6 +1158,9 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                              pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
         log.info("optimal solve %d%s: %s", attempt + 1, " (margins at quarter points)" if dense else "", solved.summary())
+        if not solved.success and refine and attempt > 0:
+            restart = True  # the same problem from the same start, with a first solve's barrier
+            continue
         if not solved.success or not solved.plan.ok:
             break
         x0 = solved.x
@@ -1151,6 +1172,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             P = _limits_tightened(P, scenario.robot, solved.plan, plan_torques(backend, p, solved.plan))
         elif target is not None and solved.pd_omega > target:
             P = _tightened(P, structure, target / solved.pd_omega)
+            restart = True  # its start may violate the lowered bound widely (see the module's docstring)
             jumps = True  # the loop rings at the nodes: bound the estimate's jumps there too (``PD_JUMP``)
         else:
             break
@@ -1246,8 +1268,8 @@ class _Round:
 def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
     """A solve's multipliers (``lam_g0``, ``lam_x0``) as the start of a refinement on ``nlp``:
     a group of rows both problems have keeps its values, and so do the margin rows at a point
-    both impose them at; a row the refinement adds (the margins at the quarter points, the PD
-    jumps) starts at zero. IPOPT's warm start otherwise begins every multiplier at zero.
+    both impose them at; a row the refinement adds (the margins at the quarter points) starts
+    at zero. IPOPT's warm start otherwise begins every multiplier at zero.
     Measured 2026-12-23 on III-C: from strategy B the first refinement (margins at the quarter
     points) took 19 iterations instead of 386 (stopped by the 60 s limit, so the start from B
     failed), and the start from B then succeeded in 118 iterations, 9.2-9.5 s; from A, 152
@@ -1270,10 +1292,10 @@ def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
 
 
 def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool,
-                 previous: _Round | None = None) -> _Round:
+                 previous: _Round | None = None, max_iter: int = 3000) -> _Round:
     """One IPOPT solve; a refinement (``refine``) after the solve ``previous`` starts from its multipliers too."""
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
-                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)))
+                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter)
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:

@@ -327,8 +327,8 @@ def test_the_pd_target_is_only_set_for_a_pd_law():
 
 def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum, paper_backend, monkeypatch):
     """The first verified plan is reported turning the base at twice the target under PD: the
-    NLP is solved again from it with the estimate's bound lowered in proportion, and the
-    answer meets the target in simulation."""
+    NLP is solved again from it with the estimate's bound lowered in proportion (and a first
+    solve's barrier), and the answer meets the target in simulation."""
     import rlplan.optimal as optimal
 
     scenario, strategies, first = iii_c_optimum
@@ -343,10 +343,11 @@ def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum
         ratios.append(ratio)
         return real_tightened(P, structure, ratio)
 
-    real_round, layouts = optimal._solve_round, []
+    real_round, layouts, refined = optimal._solve_round, [], []
 
     def solve_round(nlp, *args, **kwargs):
         layouts.append(set(nlp.rows))
+        refined.append(kwargs["refine"])
         return real_round(nlp, *args, **kwargs)
 
     monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
@@ -354,10 +355,13 @@ def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum
     monkeypatch.setattr(optimal, "_solve_round", solve_round)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
-    assert ratios == [pytest.approx(0.5)] and result.refinements == 1, result.describe()
+    assert ratios == [pytest.approx(0.5)] and result.refinements == len(layouts) - 1 >= 1, result.describe()
     assert result.success and result.pd_max_omega_base == simulated[-1] <= 1e-5
-    # the re-solve also bounds the estimate's jumps at the nodes, where the loop rings
-    assert ["pd_jump" in rows for rows in layouts] == [False, True] and all("pd_rate" in rows for rows in layouts)
+    # the re-solve also bounds the estimate's jumps at the nodes, where the loop rings, and every solve after it
+    assert ["pd_jump" in rows for rows in layouts] == [False] + [True] * (len(layouts) - 1)
+    assert all("pd_rate" in rows for rows in layouts)
+    # the lowered bound may be far from the first optimum: a first solve's barrier, not a refinement's
+    assert refined[:2] == [False, False]
 
 
 def test_the_pd_jump_row_is_the_verified_plans_torque_rate_jump(iii_c_optimum, paper_backend):
@@ -549,6 +553,41 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
     assert result.plan is seen[1] and "1 refinements" in result.describe()
     assert np.max(result.plan.residual) < 1e-10 and clearances(result.plan, scenario, paper_backend).collision_free
     assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them
+
+
+def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii_c_optimum, paper_backend, monkeypatch):
+    """The first plan is reported colliding and the refinement from its multipliers is made to
+    fail (as one that wanders does): the same problem is solved again from the same start with
+    a first solve's barrier, and the answer is verified."""
+    import rlplan.optimal as optimal
+    from rlplan.collision import Contact, clearances
+
+    scenario, strategies, _ = iii_c_optimum
+    checked, calls = [], []
+
+    def first_collides(plan, scenario, backend=None):
+        c = clearances(plan, scenario, backend)
+        checked.append(plan)
+        return dataclasses.replace(c, contacts=(Contact("arm1 link 3 / object", 100.0, 101.0, 1e-3),)) if len(checked) == 1 else c
+
+    real_round = optimal._solve_round
+
+    def solve_round(nlp, options, x0, *args, **kwargs):
+        calls.append((kwargs["refine"], kwargs["max_iter"], nlp.dense, np.array(x0)))
+        solved = real_round(nlp, options, x0, *args, **kwargs)
+        return dataclasses.replace(solved, success=False, status="Maximum_Iterations_Exceeded") if len(calls) == 2 else solved
+
+    monkeypatch.setattr(optimal, "clearances", first_collides)
+    monkeypatch.setattr(optimal, "_solve_round", solve_round)
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
+                      warm_label="C")
+    assert [(refine, cap, dense) for refine, cap, dense, _ in calls[:3]] == [(False, 3000, False), (True, optimal.REFINE_ITERATIONS, True),
+                                                                             (False, 3000, True)]
+    np.testing.assert_array_equal(calls[2][3], calls[1][3])  # from the same start: the first solve's solution
+    # what follows the retry (its optimum may be another one) is capped only when it is a refinement
+    assert all(cap == (optimal.REFINE_ITERATIONS if refine else 3000) for refine, cap, _, _ in calls[3:])
+    assert result.success and result.refinements == len(calls) - 1 and result.plan is checked[-1], result.describe()
+    assert clearances(result.plan, scenario, paper_backend).collision_free
 
 
 @pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}),
