@@ -61,9 +61,9 @@ REFINE_ITERATIONS) is solved again from the same start with a first solve's barr
 (``FIRST_SOLVE``). A re-solve for the PD target starts with a first solve's barrier: it lowers
 the estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows,
 so its start may violate them widely, and a small barrier there wandered (to the 60 s limit on
-the shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on those 25 cases: 18 within
-every target and 6 over the PD target, against 14 and 10 with every re-solve at a small barrier
-from zero multipliers and three re-solves (README).
+the shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's
+25 optimal cases: 18 within every target and 6 over the PD target, against 14 and 10 with every
+re-solve at a small barrier from zero multipliers and three re-solves (README).
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -1272,8 +1272,9 @@ def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
     at zero. IPOPT's warm start otherwise begins every multiplier at zero.
     Measured 2026-12-23 on III-C: from strategy B the first refinement (margins at the quarter
     points) took 19 iterations instead of 386 (stopped by the 60 s limit, so the start from B
-    failed), and the start from B then succeeded in 118 iterations, 9.2-9.5 s; from A, 152
-    iterations, 13.0-14.4 s, instead of 184, 15.8 s, to the same optimum."""
+    failed), and the start from B then succeeded in 118 iterations, 7.7-9.5 s. From A, with the
+    multipliers alone, 152 iterations instead of 184 to the same optimum (with the PD re-solve's
+    first-solve barrier, ``optimize``, 229 iterations to another)."""
     old, lam = previous.nlp, np.zeros(max(b for _, b in nlp.rows.values()))
     for name, (a, b) in nlp.rows.items():
         if name not in old.rows:
