@@ -113,7 +113,7 @@ from .formatting import formatted
 from .ik import arm_ik
 from .limits import QUANTITIES, LimitUse, has_limits, joint_shares, plan_limit_uses, plan_torques
 from .model import base_rates, partitioned_rates
-from .plan import Plan
+from .plan import Plan, read_only
 from .planner import SegmentSpec, plan_segments
 from .profiles import Quintic, QuinticSpline, cubic_hermite_weights
 from .robot import n_parameters
@@ -317,8 +317,8 @@ class Optimum:
         if not all(np.isfinite(a).all() for a in arrays) or not is_finite(self.energy):
             raise ScenarioError("warm_start", "an optimum's nodes and energy must be finite numbers")
         for name, a in zip(("phi", "phi_dot", "phi_ddot"), arrays):
-            a.flags.writeable = False
             object.__setattr__(self, name, a)
+        read_only(self)
 
     @property
     def intervals(self) -> int:
