@@ -27,6 +27,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from .cache import built_once
 from .checks import is_integer
 from .errors import BuildError, ScenarioError
 from .functions import build_functions
@@ -335,7 +336,7 @@ def normalized_structure(structure) -> tuple[int, ...] | SpatialStructure:
     return tuple(int(n) for n in links)
 
 
-@lru_cache(maxsize=16)
+@built_once(maxsize=16)
 def _load_compiled(structure: tuple[int, ...] | SpatialStructure, prefer: str, cache_dir: Path) -> Backend:
     cc = find_compiler()
     try:

@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from . import spatial as kin
 from .backend import Backend, load_backend
+from .cache import built_once
 from .errors import ScenarioError
 from .model import base_rates
 from .checks import is_finite
@@ -260,7 +260,7 @@ def spatial_energy(backend: Backend, scenario: SpatialScenario, plan: Plan) -> f
     return float(np.trapezoid((tau**2).sum(axis=1), plan.t))
 
 
-@lru_cache(maxsize=1)
+@built_once(maxsize=1)
 def _base_velocity() -> ca.Function:
     qq, qd = ca.SX.sym("q", kin.BASE_CONFIGURATION_DOF), ca.SX.sym("qdot", kin.BASE_CONFIGURATION_DOF)
     return ca.Function("base_velocity", [qq, qd], [kin.velocity_of_rate(qq, qd)])

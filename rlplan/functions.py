@@ -6,10 +6,10 @@ and ``rlplan.backend`` either compiles them or evaluates them in process.
 
 from __future__ import annotations
 
-from functools import lru_cache
 
 import casadi as ca
 
+from .cache import built_once
 from .integration import DOPRI5, chunk, rk_step
 from .model import (
     abs_det_from_qr,
@@ -52,7 +52,7 @@ def _arm_blocks(J_g: ca.SX, structure: tuple[int, ...] | SpatialStructure) -> li
     return blocks
 
 
-@lru_cache(maxsize=16)
+@built_once(maxsize=16)
 def build_functions(structure: tuple[int, ...] | SpatialStructure) -> dict[str, ca.Function]:
     """Every function rlplan evaluates for this structure, keyed by role.
 

@@ -34,13 +34,13 @@ x_h                 ``x_h``                (N,)        end-effector poses (x, y,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 from types import ModuleType
 
 import casadi as ca
 import numpy as np
 
 from . import planar, spatial
+from .cache import built_once
 from .errors import ScenarioError
 from .spatial_robot import SpatialStructure
 
@@ -358,7 +358,7 @@ class Expressions:
     J_g_qr: tuple[ca.SX, ca.SX] | None = None
 
 
-@lru_cache(maxsize=32)
+@built_once(maxsize=32)
 def expressions(structure: tuple[int, ...] | SpatialStructure) -> Expressions:
     kin = kinematics_of(structure)
     sym = make_symbols(structure)

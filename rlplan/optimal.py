@@ -98,13 +98,13 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .cache import built_once
 from .checks import is_finite, is_integer
 from .collision import clearances
 from .coordinates import coordinate_names, mask_of, max_independent
@@ -475,7 +475,7 @@ class _Transcription:
     final_limits: tuple[tuple[str, int, float], ...]
 
 
-@lru_cache(maxsize=8)
+@built_once(maxsize=8)
 def _transcription(structure: tuple[int, ...]) -> _Transcription:
     symbolic = load_backend(structure, prefer="casadi")
     nb, n, k = kin.BASE_DOF, sum(structure), len(structure)
@@ -680,7 +680,7 @@ def _intervals(t: _Transcription, Y, A, P, first: int) -> list:
     return [ca.vertcat(ca.vec(a), ca.vec(b)) if i == limits else ca.horzcat(a, b) for i, (a, b) in enumerate(zip(ordinary, final))]
 
 
-@lru_cache(maxsize=16)
+@built_once(maxsize=16)
 def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool = False, path_J: bool = False,
          pd: bool = True, limits: bool = False, pd_jump: bool = False, angular: tuple[int, ...] = ()) -> _NLP:
     """The MX problem: node states and accelerations as variables, the interval map.
@@ -837,7 +837,7 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
             _summed("nlp_hess_l", hess_pieces, mx, ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]))
 
 
-@lru_cache(maxsize=16)
+@built_once(maxsize=16)
 def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Function]:
     """The derivative functions IPOPT calls, made once per NLP and set of fixed variables: the
     objective's gradient, and the constraint Jacobian and the Lagrangian Hessian split over
@@ -855,13 +855,17 @@ def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Functio
     return {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
 
 
-@lru_cache(maxsize=16)
+@built_once(maxsize=32)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
-            mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = (), max_iter: int = 3000) -> ca.Function:
+            mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = (), max_iter: int = 3000,
+            thread: int = 0) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
-    process so a second solve of the same shape (a warm start after a cold one, a sweep) skips
+    process and thread so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     making it, and given ``_derivatives`` so that a solver of the same NLP with other options
-    is made in under a second. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
+    is made in under a second. ``thread`` (the caller's ``threading.get_ident()``) gives every
+    thread its own solver: one solver called by two threads at once mixed up its memory (NaN
+    derivatives, then a segmentation fault; 2026-12-24), while solvers that share the
+    derivative functions run side by side. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
     oracle (see OptimalOptions). A refinement starts from a solution, so its barrier starts small
     and stays monotone: IPOPT's default of 0.1, or the adaptive rule, would push the iterate off
     the optimum it is to correct."""
@@ -1296,7 +1300,7 @@ def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack
                  previous: _Round | None = None, max_iter: int = 3000) -> _Round:
     """One IPOPT solve; a refinement (``refine``) after the solve ``previous`` starts from its multipliers too."""
     solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
-                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter)
+                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter, threading.get_ident())
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:

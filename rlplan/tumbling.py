@@ -20,11 +20,11 @@ and L hold to a few 1e-15 relative over a 120 s capture (measured in tests/test_
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
+from .cache import built_once
 from .integration import DOPRI5, chunk, rk_step
 from .robot import _finite, _positive, _require
 from .rotations import normalized, quaternion_rate_body, rotation_matrix
@@ -90,7 +90,7 @@ class TumblingObject:
         return rotation(np.array(self.attitude)) @ np.array(self.inertia) @ np.array(self.omega)
 
 
-@lru_cache(maxsize=1)
+@built_once(maxsize=1)
 def _rotation_function() -> ca.Function:
     quat = ca.SX.sym("quat", 4)
     return ca.Function("rotation", [quat], [ca.vec(rotation_matrix(quat))], ["quat"], ["R"])
@@ -105,7 +105,7 @@ def rotation(quat: np.ndarray) -> np.ndarray:
     return columns.T.reshape(-1, 3, 3).transpose(0, 2, 1)  # each column holds R column by column
 
 
-@lru_cache(maxsize=1)
+@built_once(maxsize=1)
 def _step() -> tuple[ca.Function, ca.Function, ca.Function]:
     """(rate, one DOPRI5 step, a chunk of STEPS steps) of y = [quat; omega_b], C = inertia entries."""
     y = ca.SX.sym("y", 7)

@@ -223,6 +223,30 @@ def test_a_neighbouring_case_starts_from_the_optimum_and_converges_in_a_few_iter
     assert info.value.field == "warm_start" and "12 intervals" in str(info.value)
 
 
+def test_optimisations_run_in_threads_give_each_the_serial_result(iii_c_optimum, paper_backend):
+    """Two trade-study cases optimised at once on two threads, as a thread pool runs them: each
+    is bitwise the case optimised alone. One IPOPT solver shared by two threads crashed the
+    process (a segmentation fault), so every thread solves with its own."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    _, _, result = iii_c_optimum
+    options = OptimalOptions(intervals=12, max_time=120.0)
+
+    def run(spin):
+        case = load_scenario("paper:III-C", overrides=(f"object.spin_rate={spin}",))
+        return optimize(case, paper_backend, options, warm_start=result, warm_label="III-C")
+
+    spins = (0.021, 0.019)
+    serial = [run(spin) for spin in spins]  # first: the threads then find the solvers made
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        threaded = list(pool.map(run, spins))
+    for at_once, alone in zip(threaded, serial):
+        assert at_once.success and alone.success, at_once.describe()
+        assert (at_once.iterations, at_once.status) == (alone.iterations, alone.status)
+        np.testing.assert_array_equal(at_once.optimum.phi, alone.optimum.phi)
+        assert at_once.energy == alone.energy
+
+
 def test_the_iii_c_optimum_is_reached_from_strategy_b(iii_c_optimum, paper_backend):
     """A start from strategy B, feasible at 18 times the optimum's energy: its first solve's plan
     collides between the NLP's points, and the refinements (which start from the previous
