@@ -164,11 +164,22 @@ class Sweep:
     contents: str = ""
 
     def __post_init__(self):
+        """The checks of a sweep file, with its TOML paths, for a sweep made in code too."""
         unknown = [name for name in self.strategies if name not in STRATEGIES]
         if unknown or not self.strategies:
             raise ScenarioError("sweep.strategies", f"must be some of {', '.join(STRATEGIES)}, got {list(self.strategies)!r}")
+        if not self.axes:
+            raise ScenarioError("sweep.axes", "must be a non-empty list of [[sweep.axes]] tables")
+        fields: list[str] = []
+        for i, axis in enumerate(self.axes):
+            _check_axis(axis, f"sweep.axes[{i}]", fields)
+            fields.append(axis.field)
+        if self.chain is not None and self.chain not in fields:
+            raise ScenarioError("sweep.chain", f"must be one of the swept fields ({', '.join(fields)}), got {self.chain!r}")
         if not self.contents:  # a sweep made in code guards its rows against edited files too
             object.__setattr__(self, "contents", documents_hash(self.reference))
+        _check_fields(self)
+        _check_strategies(self)
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -253,7 +264,9 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
     simulate = t.get("simulate", False)
     if not isinstance(simulate, bool):
         raise ScenarioError("sweep.simulate", f"must be true or false, got {simulate!r}")
-    chain_path = "sweep.chain" if chain is None else "--chain"
+    given = {"sweep.strategies": "--strategies"} if strategies is not None else {}  # named as the caller gave them
+    if chain is not None:
+        given["sweep.chain"] = "--chain"
     if chain is None:
         chain = None if "chain" not in t else _string(t["chain"], "sweep.chain")
     elif chain == "none":
@@ -265,18 +278,14 @@ def parse_sweep(document: Mapping, directory: Path = Path("."), label: str = "sw
     axes_table = t["axes"]
     if not isinstance(axes_table, list) or not axes_table:
         raise ScenarioError("sweep.axes", "must be a non-empty list of [[sweep.axes]] tables")
-    axes: list[Axis] = []
-    for i, table in enumerate(axes_table):
-        axis = _axis(table, f"sweep.axes[{i}]", (seed, i))
-        if axis.field in {a.field for a in axes}:
-            raise ScenarioError(f"sweep.axes[{i}].field", f"{axis.field!r} is already swept by another axis")
-        axes.append(axis)
-    if chain is not None and chain not in {axis.field for axis in axes}:
-        raise ScenarioError(chain_path, f"must be one of the swept fields ({', '.join(a.field for a in axes)}), got {chain!r}")
-    sweep = Sweep(label, base, reference, tuple(axes), chosen, simulate, seed, backend, chain)
-    _check_fields(sweep)
-    _check_strategies(sweep, "--strategies" if strategies is not None else "sweep.strategies")
-    return sweep
+    axes = tuple(_axis(table, f"sweep.axes[{i}]", (seed, i)) for i, table in enumerate(axes_table))
+    try:
+        return Sweep(label, base, reference, axes, chosen, simulate, seed, backend, chain)
+    except ScenarioError as exc:
+        for path, flag in given.items():
+            if exc.field == path or exc.field.startswith(f"{path}["):
+                raise ScenarioError(flag + exc.field[len(path):], exc.reason) from None
+        raise
 
 
 def documents_hash(reference: str) -> str:
@@ -319,21 +328,32 @@ def _strategies(value, path: str) -> tuple[str, ...]:
 def _axis(table, path: str, seed: tuple[int, int]) -> Axis:
     t = _check_keys(table, path, {"field", *SOURCES}, {"field"})
     field = _string(t["field"], f"{path}.field")
-    if not field:
-        raise ScenarioError(f"{path}.field", "must name a scenario field, e.g. object.spin_rate")
-    if field in RESULT_COLUMNS:
-        raise ScenarioError(f"{path}.field", f"{field!r} is the name of a result column")
     given = [source for source in SOURCES if source in t]
     if len(given) != 1:
         raise ScenarioError(path, f"give exactly one of values, grid or random, got {', '.join(given) or 'none'}")
     source = given[0]
     values = {"values": _listed, "grid": _grid, "random": _random}[source](t[source], f"{path}.{source}", seed)
-    if field == CAPTURE_TIME:
-        for j, value in enumerate(values):
-            where = f"{path}.values[{j}]" if source == "values" else f"{path}.{source}"
+    return Axis(field, values, source)
+
+
+def _check_axis(axis: Axis, path: str, before: Sequence[str]) -> None:
+    """An axis names one field not swept by the axes ``before`` it and not a result column,
+    and gives it at least one value (capture times positive)."""
+    if not isinstance(axis.field, str) or not axis.field:
+        raise ScenarioError(f"{path}.field", f"must name a scenario field, e.g. object.spin_rate, got {axis.field!r}")
+    if axis.field in RESULT_COLUMNS:
+        raise ScenarioError(f"{path}.field", f"{axis.field!r} is the name of a result column")
+    if axis.field in before:
+        raise ScenarioError(f"{path}.field", f"{axis.field!r} is already swept by another axis")
+    if axis.source not in SOURCES:
+        raise ScenarioError(f"{path}.source", f"must be one of {', '.join(SOURCES)}, got {axis.source!r}")
+    if not isinstance(axis.values, tuple) or not axis.values:
+        raise ScenarioError(f"{path}.{axis.source}", f"must be a non-empty tuple of values, got {axis.values!r}")
+    if axis.field == CAPTURE_TIME:
+        for j, value in enumerate(axis.values):
+            where = f"{path}.values[{j}]" if axis.source == "values" else f"{path}.{axis.source}"
             if _number(value, where) <= 0:
                 raise ScenarioError(where, f"a capture time must be positive, got {value!r}")
-    return Axis(field, values, source)
 
 
 def _listed(value, path: str, seed) -> tuple:
@@ -389,14 +409,14 @@ def _check_fields(sweep: Sweep) -> None:
                 _refused_as(where, lambda: final_intervals(scenario.optimal, scenario.duration))
 
 
-def _check_strategies(sweep: Sweep, path: str) -> None:
+def _check_strategies(sweep: Sweep) -> None:
     """Each strategy's scenario must build on the base (e.g. the robot has the coordinates it names)."""
     assignments = tuple((axis.field, axis.values[0]) for axis in sweep.axes)
     scenario = case_scenario(sweep.reference, assignments)
     for k, name in enumerate(sweep.strategies):
         strategy = "C" if name == "optimal" else name
         if strategy in STRATEGY_CASES:
-            _refused_as(f"{path}[{k}]", lambda: strategy_scenario(strategy, scenario, capture_time(assignments)))
+            _refused_as(f"sweep.strategies[{k}]", lambda: strategy_scenario(strategy, scenario, capture_time(assignments)))
 
 
 # ---------------------------------------------------------------- the scenarios of a case

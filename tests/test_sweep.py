@@ -541,6 +541,28 @@ def test_a_sweep_made_in_code_holds_its_files_contents():
     assert {case.contents for case in sweep.cases()} == {sweep.contents}
 
 
+@pytest.mark.parametrize("axes, chain, field", [
+    ((), None, "sweep.axes"),
+    ((("object.spin_rate", (0.02,)), ("object.spin_rate", (0.03,))), None, "sweep.axes[1].field"),
+    ((("energy", (1.0,)),), None, "sweep.axes[0].field"),
+    ((("", (1.0,)),), None, "sweep.axes[0].field"),
+    ((("object.spin_rate", ()),), None, "sweep.axes[0].values"),
+    ((("object.spin_rate", (0.02,)),), "capture_time", "sweep.chain"),
+    ((("object.no_such_field", (0.02,)),), None, "sweep.axes[0].values[0]"),
+    ((("object.spin_rate", (0.02, "fast")),), None, "sweep.axes[0].values[1]"),
+    ((("capture_time", (100.0, -5.0)),), None, "sweep.axes[0].values[1]"),
+])
+def test_a_sweep_made_in_code_is_checked_like_a_sweep_file(axes, chain, field):
+    """What a sweep file is refused for, a Sweep made in code is refused for too, at the TOML
+    path the file would have: before, a duplicated axis gave contradictory cases, an unknown
+    field failed in every case and a chain off the axes raised ValueError from list.index."""
+    from rlplan.sweep import Axis, Sweep
+
+    with pytest.raises(ScenarioError) as info:
+        Sweep("code", "paper:III-C", "paper:III-C", tuple(Axis(f, v, "values") for f, v in axes), ("baseline",), chain=chain)
+    assert info.value.field == field
+
+
 def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, monkeypatch):
     """A pool whose worker died refuses new work: the sweep keeps the finished row and says
     which cases were lost and how many chained ones wait for them, instead of a raw traceback."""
