@@ -170,11 +170,31 @@ def load_plan(path: Path) -> Plan:
         stop = None
         if header["stop"] is not None:
             stop = Stop(q=arrays.pop("stop_q"), **header["stop"])
+        arm_links = tuple(int(k) for k in header.get("arm_links", ()))
+        base_dof = _base_dof(path, header, arrays["q"].shape[1], arm_links)
         return Plan(**{name: arrays[name] for name in PLAN_ARRAYS}, segments=segments, status=header["status"],
                     stop=stop, backend=header["backend"], scenario_hash=header["scenario_hash"],
-                    arm_links=tuple(int(k) for k in header.get("arm_links", ())), base_dof=int(header.get("base_dof", 3)))
-    except (KeyError, TypeError, ValueError) as exc:
+                    arm_links=arm_links, base_dof=base_dof)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise ResultFileError(f"{path}: incomplete plan header ({exc})") from None
+
+
+#: the base's entries in q: in the plane (x, y, theta), in 3-D (the CoM and a quaternion)
+BASE_DOFS = (3, 7)
+
+
+def _base_dof(path: Path, header: dict, columns: int, arm_links: tuple[int, ...]) -> int:
+    """The base's entries in q. A file from before they were recorded that names its arms
+    has them as q's columns less its joints (a spatial plan: 7, not the plane's 3); one that
+    names neither is from before the spatial model, so planar."""
+    if "base_dof" in header:
+        base_dof = int(header["base_dof"])
+    else:
+        base_dof = columns - sum(arm_links) if arm_links else BASE_DOFS[0]
+    if base_dof not in BASE_DOFS or (arm_links and base_dof + sum(arm_links) != columns):
+        raise ResultFileError(f"{path}: q has {columns} columns, which do not hold a base of {base_dof} entries "
+                              f"and arms of {list(arm_links)} joints")
+    return base_dof
 
 
 def plan_metadata(path: Path) -> dict:

@@ -101,6 +101,29 @@ def _small_file(tmp_path) -> tuple[Path, dict[str, np.ndarray]]:
     return save_arrays(tmp_path / "small.npz", "plan", arrays, {"x": 1}), arrays
 
 
+def _written_without(path: Path, plan: Plan, drop: tuple[str, ...]) -> Path:
+    """``plan`` saved, then written again as an older rlplan wrote it: without the header's ``drop`` fields."""
+    arrays, header = load_arrays(save_plan(plan, path), "plan")
+    return save_arrays(path, "plan", arrays, {k: v for k, v in header.items() if k not in (*drop, "format", "kind", "arrays")})
+
+
+def test_a_file_from_before_the_base_was_recorded_reads_it_from_its_arms(short_plan, tmp_path):
+    """A plan file without ``base_dof`` that names its arms has q's columns less its joints
+    as the base: a spatial plan's 7 (they were read as the plane's 3, so its joint angles were
+    four columns off). One that names neither is planar; a header that contradicts q is refused."""
+    def columns(a):
+        return np.hstack([np.zeros((a.shape[0], 4)), a])
+
+    spatial = dataclasses.replace(short_plan, q=columns(short_plan.q), qdot=columns(short_plan.qdot),
+                                  qddot=columns(short_plan.qddot), arm_links=(3, 3), base_dof=7)
+    loaded = load_plan(_written_without(tmp_path / "spatial.npz", spatial, ("base_dof",)))
+    assert loaded.base_dof == 7
+    np.testing.assert_array_equal(loaded.phi, short_plan.phi)
+    assert load_plan(_written_without(tmp_path / "planar.npz", short_plan, ("base_dof", "arm_links"))).base_dof == 3
+    with pytest.raises(ResultFileError, match="q has 13 columns, which do not hold a base of 3 entries and arms of"):
+        load_plan(save_plan(dataclasses.replace(spatial, base_dof=3), tmp_path / "wrong.npz"))
+
+
 def test_a_truncated_file_is_refused(short_plan, tmp_path):
     good = save_plan(short_plan, tmp_path / "good.npz").read_bytes()
     bad = tmp_path / "bad.npz"
