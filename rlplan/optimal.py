@@ -57,8 +57,8 @@ more solves at most). A refinement that fails leaves the last verified plan as t
 Every re-solve starts from the previous solve's solution. A refinement (margins at more points,
 a clearance backed off, a joint's limit lowered: the optimum moves a little) also starts from
 its multipliers (``_multipliers``) and a small barrier; one that fails (within
-REFINE_ITERATIONS) is solved again from the same start with a first solve's barrier
-(``FIRST_SOLVE``). A re-solve for the PD target starts with a first solve's barrier: it lowers
+REFINE_ITERATIONS and REFINE_TIME of ``max_time``) is solved again from the same start with a
+first solve's barrier (``FIRST_SOLVE``), and that second try is the same re-solve, not one more. A re-solve for the PD target starts with a first solve's barrier: it lowers
 the estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows,
 so its start may violate them widely, and a small barrier there wandered (to the 60 s limit on
 the shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's
@@ -138,6 +138,11 @@ REFINEMENTS = 4
 #: and the sweep; one that wanders (386 iterations to the 60 s limit from strategy B before the
 #: multipliers) is stopped early and solved again with a first solve's barrier
 REFINE_ITERATIONS = 100
+#: the share of ``max_time`` a re-solve from the multipliers may take. Its iterations take
+#: 30-100 ms, but one that wandered into IPOPT's restoration phase took 2.6 s each (MUMPS
+#: reallocating its memory) and ran 24 iterations to the 60 s limit (the shipped sweep at
+#: 180 s, 0.04 rad/s; 2026-12-24)
+REFINE_TIME = 0.25
 #: m added to a violated clearance beyond twice the depth found (``_backed_off``)
 BACK_OFF = 1e-3
 #: the name of the end-effector point's own clearance row: it touches the grapple point at capture
@@ -146,6 +151,8 @@ END_EFFECTOR_CLEARANCE = "object clearance (end-effector)"
 HAND_CLEARANCE = "object clearance (hand)"
 #: the name of the rows of the hands' angular rates at capture (``capture_angular_velocity``)
 CAPTURE_RATE = "capture angular velocity"
+#: the refinements' rows of the end-effectors' approach at capture (``_transcription``'s approach)
+APPROACH = "capture approach (from outside the object)"
 #: where inside an interval (fractions of it) the margins are imposed: the middle, and all
 #: three when a solution with the middles only collides between them
 CHECK_FRACTIONS = (0.25, 0.5, 0.75)
@@ -467,6 +474,8 @@ class _Transcription:
     node_clear: ca.Function
     window: ca.Function
     capture: ca.Function
+    #: (y, a, P) at capture -> each end-effector's r''(T) h^2 / r (``APPROACH``)
+    approach: ca.Function
     node_names: tuple[str, ...]
     window_names: tuple[str, ...]
     #: what each row of an interval's and a final interval's limits output is: (quantity, joint
@@ -620,10 +629,25 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     capture = ca.Function("capture", [ca.vertcat(phi, u), P_sym],
                           [ca.vertcat(pose[rows] - P["target"], h * (twist[rows] - P["target_v"])), orientation,
                            h * (twist[turning] - P["spin"])], {"cse": True})
+    # the end-effectors' approach: at capture their distance r = |E - c| from the object's centre
+    # has r' = 0 (their velocity is the grapple point's, tangential), so just before it r is
+    # r(T) + r''(T) (t - T)^2 / 2 with r'' = (|Ė|^2 + (E - c)·Ë) / r. With r'' < 0 the hand
+    # reaches its grapple point from inside the object. Ë = J_E φ̈ + (dJ_E/dt) φ̇, the base's
+    # motion included (E is a function of φ: the base keeps its attitude and its CoM fixed)
+    E = pose[rows]
+    J_E, w = ca.jacobian(E, phi), ca.SX.sym("w", n)
+    E_dot = J_E @ phi_dot
+    E_ddot = J_E @ phi_ddot + ca.substitute(ca.jtimes(J_E @ w, phi, w), w, phi_dot)
+    approach = []
+    for arm in range(k):
+        at = slice(len(TRANSLATIONS) * arm, len(TRANSLATIONS) * (arm + 1))
+        r = E[at] - P["center"]
+        approach.append(h**2 * (ca.sumsqr(E_dot[at]) + ca.dot(r, E_ddot[at])) / ca.sumsqr(r))  # r'' T_h^2 / r: order one
+    approach = ca.Function("approach", [ca.vertcat(phi, u), a, P_sym], [ca.vertcat(*approach)], {"cse": True})
     ordinary, ordinary_limits = interval("interval", 1)
     final, final_limits = interval("final_interval", FINAL_STEPS)
-    return _Transcription(rate, ordinary, final, node, node_clear, window, capture, node_names, window_names, ordinary_limits,
-                          final_limits)
+    return _Transcription(rate, ordinary, final, node, node_clear, window, capture, approach, node_names, window_names,
+                          ordinary_limits, final_limits)
 
 
 def arm_block_det(J_g, arm: int, column: int, count: int):
@@ -713,6 +737,8 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     parts = {"continuity": ca.vec(y_next - Y[:, 1:]), "margins": ca.vec(margins), "window": ca.vec(window), "capture": capture}
     if angular:
         parts["capture_rate"] = turning[list(angular)]
+    if dense:
+        parts["approach"] = t.approach(Y[:, -1], A[:, -1], P)
     if pd:
         parts["pd_rate"] = ca.vec(pd_rate)
     if pd_jump:
@@ -723,7 +749,7 @@ def _nlp(structure: tuple[int, ...], N: int, final_intervals: int, dense: bool =
     owners = {"continuity": np.repeat(np.arange(N), 2 * n),
               "margins": np.repeat([math.ceil(w) - 1 for w in margin_points], per_point),
               "window": np.full(window.numel(), N - 1), "capture": np.full(capture.numel(), N - 1),
-              "capture_rate": np.full(len(angular), N - 1),
+              "capture_rate": np.full(len(angular), N - 1), "approach": np.full(len(structure), N - 1),
               "pd_rate": np.repeat(np.arange(N), 2), "pd_jump": np.arange(N),
               "limits": np.concatenate([np.repeat(np.arange(first), len(t.interval_limits)),
                                         np.repeat(np.arange(first, N), len(t.final_limits))])}
@@ -1143,15 +1169,18 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     limited = has_limits(scenario.robot)
     rounds: list[_Round] = []
     dense = jumps = restart = False
-    for attempt in range(1 + REFINEMENTS):
+    attempt = 0
+    while attempt <= REFINEMENTS:
         nlp = _nlp(structure, N, closing, dense, options.J_margin_path is not None, target is not None, limited, jumps,
                    angular)
         # backing off keeps the hand from the grapple point it must reach: at capture it only
         # has to be outside the object itself
         refine = (attempt > 0 or from_optimum) and not restart
+        capped = refine and attempt > 0
         solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
                               refine=refine, previous=rounds[-1] if rounds else None,
-                              max_iter=REFINE_ITERATIONS if refine and attempt > 0 else 3000)
+                              max_iter=REFINE_ITERATIONS if capped else 3000,
+                              max_time=options.max_time * (REFINE_TIME if capped else 1.0))
         restart = False
         if solved.success:
             Y, A = _split(solved.x, n, N)
@@ -1161,12 +1190,13 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             solved = replace(solved, plan=plan, clearances=c, limits=uses,
                              pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
-        log.info("optimal solve %d%s: %s", attempt + 1, " (margins at quarter points)" if dense else "", solved.summary())
-        if not solved.success and refine and attempt > 0:
-            restart = True  # the same problem from the same start, with a first solve's barrier
+        log.info("optimal solve %d%s: %s", len(rounds), " (margins at quarter points)" if dense else "", solved.summary())
+        if not solved.success and capped:
+            restart = True  # the same re-solve again, from the same start, with a first solve's barrier
             continue
         if not solved.success or not solved.plan.ok:
             break
+        attempt += 1
         x0 = solved.x
         if not solved.clearances.collision_free:
             if dense:
@@ -1297,9 +1327,11 @@ def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
 
 
 def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool,
-                 previous: _Round | None = None, max_iter: int = 3000) -> _Round:
-    """One IPOPT solve; a refinement (``refine``) after the solve ``previous`` starts from its multipliers too."""
-    solver = _solver(nlp, float(options.max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
+                 previous: _Round | None = None, max_iter: int = 3000, max_time: float | None = None) -> _Round:
+    """One IPOPT solve (within ``max_time`` s, default the options'); a refinement (``refine``)
+    after the solve ``previous`` starts from its multipliers too."""
+    max_time = options.max_time if max_time is None else max_time
+    solver = _solver(nlp, float(max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
                      float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter, threading.get_ident())
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
@@ -1345,6 +1377,9 @@ def _bounds(nlp: _NLP, options: OptimalOptions, hand_slack: float = 0.0):
         if part in nlp.rows:
             a, b = nlp.rows[part]
             lbg[a:b], ubg[a:b] = -1.0, 1.0
+    if "approach" in nlp.rows:
+        a, b = nlp.rows["approach"]
+        lbg[a:b], ubg[a:b] = 0.0, np.inf
     return lbg, ubg
 
 
@@ -1382,6 +1417,8 @@ def _binding(nlp: _NLP, g, lbg, ubg, times, P: np.ndarray) -> tuple[Violation, .
     named += [("capture position" if i < half else "capture velocity", times[-1]) for i in range(2 * half)]
     if "capture_rate" in nlp.rows:
         named += [(CAPTURE_RATE, times[-1])] * (nlp.rows["capture_rate"][1] - nlp.rows["capture_rate"][0])
+    if "approach" in nlp.rows:
+        named += [(APPROACH, times[-1])] * (nlp.rows["approach"][1] - nlp.rows["approach"][0])
     if "pd_rate" in nlp.rows:
         named += [(PD_RATE, times[i // 2] + (i % 2 + 0.5) * h / 2) for i in range(2 * nlp.N)]  # each half interval
     if "pd_jump" in nlp.rows:
