@@ -51,7 +51,11 @@ verified plan is measured on its fine grid, and if it goes over a limit between 
 the NLP is solved again with that joint's bound lowered by the overshoot and LIMIT_MARGIN.
 
 If the verified plan still collides between those points, the NLP is solved again from its
-solution with the margins at every interval's quarter points, and then, while it collides,
+solution with the margins at every interval's quarter points and each end-effector's approach
+at capture from outside the object (``APPROACH``: its distance r from the object's centre has
+r' = 0 at capture, so r'' >= 0 there; a hand that reached its grapple point from inside was
+between the last constraint point and capture, and backing off the clearances did not remove
+it), and then, while it collides,
 with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
 more solves at most). A refinement that fails leaves the last verified plan as the answer.
 Every re-solve starts from the previous solve's solution. A refinement (margins at more points,

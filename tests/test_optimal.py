@@ -271,7 +271,7 @@ def test_the_summary_prints_a_grasps_clearance_as_zero_not_minus_zero(iii_c_opti
 
 def test_a_refinement_starts_from_the_previous_solves_multipliers():
     """Rows both problems have keep their multipliers (the margins by the point they are at);
-    rows only the refinement has (the quarter points, the PD jumps) start at zero."""
+    rows only the refinement has (the quarter points, the PD jumps, the approach) start at zero."""
     from rlplan.optimal import _multipliers, _nlp, _Round
 
     first, dense = _nlp((3, 3), 6, 1, False), _nlp((3, 3), 6, 1, True, pd_jump=True)
@@ -282,8 +282,8 @@ def test_a_refinement_starts_from_the_previous_solves_multipliers():
     assert start["lam_x0"] is lam_x and len(start["lam_g0"]) == max(b for _, b in dense.rows.values())
     for name, (a, b) in dense.rows.items():
         got = start["lam_g0"][a:b]
-        if name == "pd_jump":
-            assert not got.any()
+        if name in ("pd_jump", "approach"):
+            assert len(got) and not got.any()
         elif name == "margins":
             per = len(first.node_names)
             got = got.reshape(-1, per)
@@ -570,13 +570,30 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
             return replace(c, contacts=(Contact("arm1 link 3 / object", 100.0, 101.0, 1e-3),))
         return c
 
+    rounds = []
+    real_round = optimal._solve_round
+
+    def solve_round(*args, **kwargs):
+        rounds.append(real_round(*args, **kwargs))
+        return rounds[-1]
+
     monkeypatch.setattr(optimal, "clearances", first_collides)
+    monkeypatch.setattr(optimal, "_solve_round", solve_round)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
     assert result.success and result.refinements == 1 and len(seen) == 2, result.describe()
     assert result.plan is seen[1] and "1 refinements" in result.describe()
     assert np.max(result.plan.residual) < 1e-10 and clearances(result.plan, scenario, paper_backend).collision_free
     assert result.energy < 1.05 * first.energy  # the quarter points cost little: the optimum was clear of them
+    # the refinement's approach rows are each end-effector's r''(T) h^2 / r, r its distance from
+    # the object's centre: the verified plan's, by a second-order one-sided difference at capture
+    assert "approach" not in rounds[0].nlp.rows and "approach" in rounds[1].nlp.rows
+    a, b = rounds[1].nlp.rows["approach"]
+    h, dt = scenario.duration / 12, result.plan.t[-1] - result.plan.t[-2]
+    for arm, row in enumerate(rounds[1].g[a:b]):
+        r = np.linalg.norm(result.plan.x_h[-4:, 3 * arm : 3 * arm + 2] - scenario.object.center, axis=1)
+        r_ddot = (2 * r[-1] - 5 * r[-2] + 4 * r[-3] - r[-4]) / dt**2
+        assert row > 0 and row * r[-1] / h**2 == pytest.approx(r_ddot, rel=1e-4)
 
 
 def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii_c_optimum, paper_backend, monkeypatch):
@@ -612,6 +629,54 @@ def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii
     assert all(cap == (optimal.REFINE_ITERATIONS if refine else 3000) for refine, cap, _, _ in calls[3:])
     assert result.success and result.refinements == len(calls) - 1 and result.plan is checked[-1], result.describe()
     assert clearances(result.plan, scenario, paper_backend).collision_free
+
+
+def test_a_refinement_is_capped_in_time_and_its_retry_is_the_same_re_solve(iii_c_optimum, paper_backend, monkeypatch):
+    """Every plan is reported colliding and the first refinement is made to fail: a refinement
+    may take a quarter of max_time (one in IPOPT's restoration phase took 2.6 s an iteration),
+    its retry the whole, and the retry does not use up one of the REFINEMENTS re-solves."""
+    import rlplan.optimal as optimal
+    from rlplan.collision import Contact, clearances
+
+    scenario, strategies, _ = iii_c_optimum
+    calls = []
+
+    def collides(plan, scenario, backend=None):
+        return dataclasses.replace(clearances(plan, scenario, backend), contacts=(Contact("arm1 link 2 / object", 100.0, 101.0, 1e-4),))
+
+    real_round = optimal._solve_round
+
+    def solve_round(nlp, options, x0, *args, **kwargs):
+        calls.append((kwargs["refine"], kwargs["max_time"]))
+        solved = real_round(nlp, options, x0, *args, **kwargs)
+        return dataclasses.replace(solved, success=False, status="Maximum_WallTime_Exceeded") if len(calls) == 2 else solved
+
+    monkeypatch.setattr(optimal, "clearances", collides)
+    monkeypatch.setattr(optimal, "_solve_round", solve_round)
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
+                      warm_label="C")
+    capped = 120.0 * optimal.REFINE_TIME
+    assert calls == [(False, 120.0), (True, capped), (False, 120.0)] + [(True, capped)] * (optimal.REFINEMENTS - 1)
+    assert not result.success and "collides" in result.describe()
+
+
+def test_a_hand_reaching_its_grapple_point_from_inside_the_object_is_solved_again_from_outside(paper_backend):
+    """The shipped sweep's case at 180 s and 0.04 rad/s. Its first plan collides, and its hand
+    then reached the grapple point from inside the object: it crossed the surface 0.44 s
+    before capture and was 4 micrometres deep at 0.3 s (the NLP's last constraint point before
+    capture is 3.75 s earlier). Backing off the clearances only shrank that depth by a third a
+    re-solve, so before the approach rows it ended colliding after 5 re-solves and 77 s."""
+    from rlplan.collision import clearances
+    from rlplan.sweep import _plan, case_scenario, strategy_scenario
+
+    scenario = case_scenario("paper:III-C", (("object.spin_rate", 0.04), ("capture_time", 180.0)))
+    warm = _plan(strategy_scenario("C", scenario, 180.0), paper_backend)
+    result = optimize(scenario, paper_backend, scenario.optimal, warm_start=warm, warm_label="C")
+    assert result.success and result.refinements >= 1, result.describe()
+    assert clearances(result.plan, scenario, paper_backend).collision_free and result.pd_max_omega_base <= 1e-5
+    for arm in range(2):  # the end-effectors' distances from the object's centre, convex at capture
+        r = np.linalg.norm(result.plan.x_h[-4:, 3 * arm : 3 * arm + 2] - scenario.object.center, axis=1)
+        assert 2 * r[-1] - 5 * r[-2] + 4 * r[-3] - r[-4] >= 0
 
 
 @pytest.mark.parametrize("parts, layout", [(1, {}), (2, {}), (3, {}),
