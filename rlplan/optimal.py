@@ -179,6 +179,8 @@ PD_JUMP = "PD base-rate jump at a node"
 RATE_FRACTIONS = tuple(j / 8 for j in range(1, 9))
 #: the PD base-rate estimate's row name (``_binding``)
 PD_RATE = "PD base-rate estimate"
+#: what a result's status says when its verified plan turns the base faster than the PD target under PD
+PD_MISS = "but under PD the base turns at"
 #: the share beyond its overshoot by which a re-solve lowers the bound of a joint whose rate or
 #: torque the verified plan takes over its limit between the NLP's stage points
 LIMIT_MARGIN = 0.01
@@ -1255,7 +1257,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
            else ", but the re-planned path collides" if not c.collision_free
            else ", but the re-planned path exceeds a limit: " + "; ".join(u.describe() for u in chosen.limits if u.exceeded))
     if ok and target is not None and not chosen.pd_omega <= target:
-        why = f", but under PD the base turns at {chosen.pd_omega:.3g} rad/s (target {target:g})"
+        why = f", {PD_MISS} {chosen.pd_omega:.3g} rad/s (target {target:g})"
     final_rows = plan.segment == plan.segment.max()
     return OptimalResult(ok, status + why, plan, energy=plan_energy(backend, p, plan) if plan.ok else float("nan"),
                          min_S=float(plan.S.min()), min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),

@@ -902,15 +902,18 @@ def _axis_values(rows: Sequence[Mapping], field: str | None) -> list:
 def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str = CAPTURE_TIME,
                     y: str | None = "object.spin_rate") -> Path:
     """One panel per strategy, side by side: a cell per case at (x, y), coloured by energy where
-    the plan reaches the capture, grey with a cross where it does not; hatched where it collides.
-    Rows as read from table.csv or returned by run_case. Written atomically as a PNG."""
+    the plan reaches the capture, grey with a cross where it does not; hatched where it collides,
+    marked ω where an optimal plan turns the base faster than its PD target. Rows as read from
+    table.csv or returned by run_case. Written atomically as a PNG."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Rectangle
 
     from .figures import DPI, _save_atomic
+    from .optimal import PD_MISS
 
     rows = list(table_rows)
     if not rows:
@@ -938,6 +941,8 @@ def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str 
                 ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=cmap.to_rgba(float(r["energy"])), edgecolor="white"))
                 if not _true(r["collision_free"]):
                     ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.15", linewidth=0))
+                if PD_MISS in r["status"]:
+                    ax.plot(i, j, marker="$ω$", color="white", markersize=9)
             else:
                 ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="0.85", edgecolor="white"))
                 ax.plot(i, j, marker="x", color="0.35", markersize=7)
@@ -952,9 +957,12 @@ def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str 
     else:
         axes[0].set_yticks([])
     fig.colorbar(cmap, ax=list(axes), label="energy ∫τᵀτ dt (N² m² s)", shrink=0.9)
-    fig.legend(handles=[Patch(facecolor="0.85", label="× no capture (singular, inaccurate or error)"),
-                        Patch(facecolor="white", edgecolor="0.15", hatch="///", label="captures, but collides")],
-               loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    handles = [Patch(facecolor="0.85", label="× no capture (singular, inaccurate or error)"),
+               Patch(facecolor="white", edgecolor="0.15", hatch="///", label="captures, but collides")]
+    if any(PD_MISS in r["status"] for r in rows):
+        handles.append(Line2D([], [], linestyle="none", marker="$ω$", color="0.15", markersize=9,
+                              label="over the PD base-rate target"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8, frameon=False)
     out_path = Path(out_path)
     _save_atomic(fig, out_path, DPI)
     return out_path

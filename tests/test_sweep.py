@@ -345,6 +345,14 @@ def test_envelope_figure_and_summary(tiny_run, tmp_path):
     assert one_axis.read_bytes().startswith(PNG)
     lines = strategy_summary(tiny_run.rows, ("baseline", "A"))
     assert lines[0].startswith("baseline: 4 cases, 3 succeeded") and lines[1].startswith("A: 4 cases, 4 succeeded")
+    # a case over its PD target (the optimal planner's status says so) is marked in its cell
+    from rlplan.optimal import PD_MISS
+
+    reached = next(i for i, r in enumerate(tiny_run.rows) if r["success"] == "true")
+    marked = [dict(r, status=f"{r['status']}, {PD_MISS} 2e-05 rad/s") if i == reached else r for i, r in enumerate(tiny_run.rows)]
+    again = envelope_figure(tiny_run.rows, tmp_path / "again.png").read_bytes()
+    assert again == path.read_bytes()  # the figure is a function of its rows
+    assert envelope_figure(marked, tmp_path / "marked.png").read_bytes() != again
 
 
 def test_the_sweep_command(tmp_path, capsys):
