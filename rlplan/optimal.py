@@ -51,23 +51,24 @@ verified plan is measured on its fine grid, and if it goes over a limit between 
 the NLP is solved again with that joint's bound lowered by the overshoot and LIMIT_MARGIN.
 
 If the verified plan still collides between those points, the NLP is solved again from its
-solution with the margins at every interval's quarter points and each end-effector's approach
-at capture from outside the object (``APPROACH``: its distance r from the object's centre has
-r' = 0 at capture, so r'' >= 0 there; a hand that reached its grapple point from inside was
-between the last constraint point and capture, and backing off the clearances did not remove
-it), and then, while it collides,
-with the violated clearance raised by twice the depth found and ``BACK_OFF`` (``REFINEMENTS``
-more solves at most). A refinement that fails leaves the last verified plan as the answer.
-Every re-solve starts from the previous solve's solution. A refinement (margins at more points,
-a clearance backed off, a joint's limit lowered: the optimum moves a little) also starts from
-its multipliers (``_multipliers``) and a small barrier; one that fails (within
-REFINE_ITERATIONS and REFINE_TIME of ``max_time``) is solved again from the same start with a
-first solve's barrier (``FIRST_SOLVE``), and that second try is the same re-solve, not one more. A re-solve for the PD target starts with a first solve's barrier: it lowers
-the estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows,
-so its start may violate them widely, and a small barrier there wandered (to the 60 s limit on
-the shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's
-25 optimal cases: 18 within every target and 6 over the PD target, against 14 and 10 with every
-re-solve at a small barrier from zero multipliers and three re-solves (README).
+solution with the margins at every interval's quarter points and with each end-effector
+arriving from outside the object (``APPROACH``: at capture it moves with its grapple point, so
+its distance r from the object's centre has r' = 0, and r'' >= 0 keeps it outside just before;
+the clearance rows cannot see that, their last point before capture is a quarter interval
+earlier), and then, while it collides, with the violated clearance raised by twice the depth
+found and ``BACK_OFF`` (``REFINEMENTS`` more solves at most). A refinement that fails leaves
+the last verified plan as the answer. Every re-solve starts from the previous solve's solution.
+A refinement (margins at more points, a clearance backed off, a joint's limit lowered: the
+optimum moves a little) also starts from its multipliers (``_multipliers``) and a small
+barrier; one that fails (within REFINE_ITERATIONS and REFINE_TIME of ``max_time``) is solved
+again from the same start with a first solve's barrier (``FIRST_SOLVE``), as the same re-solve,
+not one more. A re-solve for the PD target starts with a first solve's barrier: it lowers the
+estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows, so
+its start may violate them widely, and a small barrier there wandered (to the 60 s limit on the
+shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's 25
+optimal cases: 18 within every target and 6 over the PD target, against 14 and 10 with every
+re-solve at a small barrier from zero multipliers and three re-solves (README); on 2026-12-24,
+with the approach rows, 19 and 6, and none colliding.
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -648,7 +649,7 @@ def _transcription(structure: tuple[int, ...]) -> _Transcription:
     for arm in range(k):
         at = slice(len(TRANSLATIONS) * arm, len(TRANSLATIONS) * (arm + 1))
         r = E[at] - P["center"]
-        approach.append(h**2 * (ca.sumsqr(E_dot[at]) + ca.dot(r, E_ddot[at])) / ca.sumsqr(r))  # r'' T_h^2 / r: order one
+        approach.append(h**2 * (ca.sumsqr(E_dot[at]) + ca.dot(r, E_ddot[at])) / ca.sumsqr(r))  # r'' h^2 / r: of order one
     approach = ca.Function("approach", [ca.vertcat(phi, u), a, P_sym], [ca.vertcat(*approach)], {"cse": True})
     ordinary, ordinary_limits = interval("interval", 1)
     final, final_limits = interval("final_interval", FINAL_STEPS)
@@ -897,8 +898,8 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     is made in under a second. ``thread`` (the caller's ``threading.get_ident()``) gives every
     thread its own solver: one solver called by two threads at once mixed up its memory (NaN
     derivatives, then a segmentation fault; 2026-12-24), while solvers that share the
-    derivative functions run side by side. ``mu_strategy`` "adaptive" is IPOPT's adaptive barrier rule with the probing
-    oracle (see OptimalOptions). A refinement starts from a solution, so its barrier starts small
+    derivative functions run side by side. ``mu_strategy`` "adaptive" is IPOPT's adaptive
+    barrier rule with the probing oracle (see OptimalOptions). A refinement starts from a solution, so its barrier starts small
     and stays monotone: IPOPT's default of 0.1, or the adaptive rule, would push the iterate off
     the optimum it is to correct."""
     adaptive = {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {}
