@@ -596,6 +596,20 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
         assert row > 0 and row * r[-1] / h**2 == pytest.approx(r_ddot, rel=1e-4)
 
 
+def _second_solve_fails(monkeypatch, calls: list) -> None:
+    """optimize's solves recorded in ``calls`` as (nlp, x0, keyword arguments), the second reported failed."""
+    import rlplan.optimal as optimal
+
+    real_round = optimal._solve_round
+
+    def solve_round(nlp, options, x0, *args, **kwargs):
+        calls.append((nlp, np.array(x0), kwargs))
+        solved = real_round(nlp, options, x0, *args, **kwargs)
+        return dataclasses.replace(solved, success=False, status="Maximum_Iterations_Exceeded") if len(calls) == 2 else solved
+
+    monkeypatch.setattr(optimal, "_solve_round", solve_round)
+
+
 def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii_c_optimum, paper_backend, monkeypatch):
     """The first plan is reported colliding and the refinement from its multipliers is made to
     fail (as one that wanders does): the same problem is solved again from the same start with
@@ -611,22 +625,15 @@ def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii
         checked.append(plan)
         return dataclasses.replace(c, contacts=(Contact("arm1 link 3 / object", 100.0, 101.0, 1e-3),)) if len(checked) == 1 else c
 
-    real_round = optimal._solve_round
-
-    def solve_round(nlp, options, x0, *args, **kwargs):
-        calls.append((kwargs["refine"], kwargs["max_iter"], nlp.dense, np.array(x0)))
-        solved = real_round(nlp, options, x0, *args, **kwargs)
-        return dataclasses.replace(solved, success=False, status="Maximum_Iterations_Exceeded") if len(calls) == 2 else solved
-
     monkeypatch.setattr(optimal, "clearances", first_collides)
-    monkeypatch.setattr(optimal, "_solve_round", solve_round)
+    _second_solve_fails(monkeypatch, calls)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
-    assert [(refine, cap, dense) for refine, cap, dense, _ in calls[:3]] == [(False, 3000, False), (True, optimal.REFINE_ITERATIONS, True),
-                                                                             (False, 3000, True)]
-    np.testing.assert_array_equal(calls[2][3], calls[1][3])  # from the same start: the first solve's solution
+    assert [(kw["refine"], kw["max_iter"], nlp.dense) for nlp, _, kw in calls[:3]] == [
+        (False, 3000, False), (True, optimal.REFINE_ITERATIONS, True), (False, 3000, True)]
+    np.testing.assert_array_equal(calls[2][1], calls[1][1])  # from the same start: the first solve's solution
     # what follows the retry (its optimum may be another one) is capped only when it is a refinement
-    assert all(cap == (optimal.REFINE_ITERATIONS if refine else 3000) for refine, cap, _, _ in calls[3:])
+    assert all(kw["max_iter"] == (optimal.REFINE_ITERATIONS if kw["refine"] else 3000) for _, _, kw in calls[3:])
     assert result.success and result.refinements == len(calls) - 1 and result.plan is checked[-1], result.describe()
     assert clearances(result.plan, scenario, paper_backend).collision_free
 
@@ -644,19 +651,13 @@ def test_a_refinement_is_capped_in_time_and_its_retry_is_the_same_re_solve(iii_c
     def collides(plan, scenario, backend=None):
         return dataclasses.replace(clearances(plan, scenario, backend), contacts=(Contact("arm1 link 2 / object", 100.0, 101.0, 1e-4),))
 
-    real_round = optimal._solve_round
-
-    def solve_round(nlp, options, x0, *args, **kwargs):
-        calls.append((kwargs["refine"], kwargs["max_time"]))
-        solved = real_round(nlp, options, x0, *args, **kwargs)
-        return dataclasses.replace(solved, success=False, status="Maximum_WallTime_Exceeded") if len(calls) == 2 else solved
-
     monkeypatch.setattr(optimal, "clearances", collides)
-    monkeypatch.setattr(optimal, "_solve_round", solve_round)
+    _second_solve_fails(monkeypatch, calls)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
     capped = 120.0 * optimal.REFINE_TIME
-    assert calls == [(False, 120.0), (True, capped), (False, 120.0)] + [(True, capped)] * (optimal.REFINEMENTS - 1)
+    assert [(kw["refine"], kw["max_time"]) for _, _, kw in calls] == ([(False, 120.0), (True, capped), (False, 120.0)]
+                                                                     + [(True, capped)] * (optimal.REFINEMENTS - 1))
     assert not result.success and "collides" in result.describe()
 
 
