@@ -153,10 +153,14 @@ def writable(path: Path, flag: str = "--out", folder: bool = False) -> Path:
     return path
 
 
-def _out_paths(args, scenario, suffix: str, source: Path | None = None) -> tuple[Path, Path]:
-    """The result file and its CSV beside it, checked writable. The default name carries the
-    scenario's hash when ``--set`` changed it, so a variant's result does not replace the case's
-    own; made from the result file ``source``, it is that file's name with ``suffix``."""
+def _out_paths(args, scenario, suffix: str, source: Path | None = None, reads: tuple[Path, ...] = ()) -> tuple[Path, Path]:
+    """The result file and its CSV beside it, checked writable and not among the files the
+    command ``reads`` (a result written over its own input would lose it). The default name
+    carries the scenario's hash unless the scenario is a shipped one as shipped (a file of the
+    user's, or ``--set``), so a variant's result does not replace the case's own, whatever its
+    ``name``; made from the result file ``source``, it is that file's name with ``suffix``."""
+    from .scenario import BUILTIN, split_reference
+
     if args.out:
         out = writable(args.out)
         if out.suffix != ".npz":
@@ -165,9 +169,15 @@ def _out_paths(args, scenario, suffix: str, source: Path | None = None) -> tuple
         stem = source.stem.removesuffix("-plan").removesuffix("-optimal")
         out = Path("results") / f"{stem}-{suffix}.npz"
     else:
-        variant = f"-{scenario.hash[:8]}" if getattr(args, "set", None) else ""
+        shipped = split_reference(args.scenario)[0] in BUILTIN and not getattr(args, "set", None)
+        variant = "" if shipped else f"-{scenario.hash[:8]}"
         out = Path("results") / f"{scenario.label.replace(':', '_')}{variant}-{suffix}.npz"
-    return writable(out), writable(out.with_suffix(".csv"))
+    csv_path = out.with_suffix(".csv")
+    for written in (out, csv_path):
+        read = next((r for r in reads if r.exists() and written.exists() and r.samefile(written)), None)
+        if read is not None:
+            raise ScenarioError("--out" if args.out else "", f"{written} is {read}, which this command reads: name another file")
+    return writable(out), writable(csv_path)
 
 
 def _print(args, text: str) -> None:
@@ -254,7 +264,8 @@ def cmd_simulate(args) -> int:
         args.scenario = args.source
         s = _scenario(args)
         plan = None
-    out, csv_path = _out_paths(args, s, "sim", source if plan is not None else None)
+    out, csv_path = _out_paths(args, s, "sim", source if plan is not None else None,
+                               reads=(source, source.with_suffix(".csv")) if plan is not None else ())
     base = simulation_options(s)
     try:
         options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
@@ -425,10 +436,11 @@ def cmd_bench(args) -> int:
 
 
 def cmd_optimize(args) -> int:
-    from .optimal import optimize_cli
+    from .optimal import WARM_STRATEGIES, optimize_cli
 
     s = _scenario(args)
-    out, csv_path = _out_paths(args, s, "optimal")
+    warm = () if args.warm_start in WARM_STRATEGIES else (Path(args.warm_start), Path(args.warm_start).with_suffix(".csv"))
+    out, csv_path = _out_paths(args, s, "optimal", reads=warm)
     return optimize_cli(args, s, _backend, _metadata, _Failure, EXIT_INFEASIBLE, out,
                         lambda plan: _write_csv(csv_path, _plan_columns(plan, s.robot.structure)))
 

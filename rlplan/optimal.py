@@ -1534,6 +1534,10 @@ FLAGS = {"optimal.max_time": "--max-time", "optimal.objective": "--objective", "
          "optimal.mu_init": "--mu-init"}
 
 
+#: the starts ``--warm-start`` names (anything else is an optimal plan file)
+WARM_STRATEGIES = ("none", "A", "B", "C")
+
+
 @contextlib.contextmanager
 def _flags_named(given):
     """Re-raise an OptimalOptions field's ScenarioError under the command-line flag that set it
@@ -1587,7 +1591,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         options = replace(scenario.optimal, **given)
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
         final_intervals(options, scenario.duration)  # with --intervals' count, before any work
-    strategy = args.warm_start in ("none", "A", "B", "C")
+    strategy = args.warm_start in WARM_STRATEGIES
     if not strategy:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():

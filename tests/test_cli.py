@@ -624,6 +624,32 @@ def test_a_variant_s_default_name_carries_its_hash_so_the_case_s_own_result_stay
     assert not (tmp_path / "results" / "paper_III-B-sim.npz").exists()
 
 
+def test_a_copy_of_a_shipped_file_does_not_replace_the_shipped_case_s_result(capsys, tmp_path, monkeypatch, cache_dir):
+    """A user's edited copy of the paper's file keeps its ``name`` (paper), so its cases have the
+    shipped cases' labels: its default name carries its hash, and the shipped case's file stays."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+    (tmp_path / "mine.toml").write_text(PAPER_TEXT.replace("mass = 500.0", "mass = 800.0", 1))
+    mine = load_scenario("mine.toml:III-B")
+    assert mine.label == "paper:III-B" and mine.hash != load_scenario("paper:III-B").hash
+    assert_ok(run_main(capsys, "plan", "paper:III-B", "--quiet"))
+    shipped = (tmp_path / "results" / "paper_III-B-plan.npz").read_bytes()
+    assert_ok(run_main(capsys, "plan", "mine.toml:III-B", "--quiet"))
+    assert (tmp_path / "results" / "paper_III-B-plan.npz").read_bytes() == shipped
+    assert (tmp_path / "results" / f"paper_III-B-{mine.hash[:8]}-plan.npz").exists()
+
+
+def test_a_result_is_not_written_over_the_file_it_is_made_from(capsys, plan_file, no_work):
+    """``simulate PLAN --out PLAN`` would replace the plan by its simulation (and its CSV by the
+    simulation's); ``optimize --warm-start FILE --out FILE`` the optimum it starts from."""
+    before = plan_file.read_bytes(), plan_file.with_suffix(".csv").read_bytes()
+    for command in (("simulate", plan_file, "--out", plan_file),
+                    ("optimize", "paper:III-C", "--warm-start", plan_file, "--out", plan_file)):
+        line = failure_line(run_main(capsys, *command), 2)
+        assert line.startswith(f"rlplan: --out: {plan_file} is {plan_file}, which this command reads"), line
+    assert (plan_file.read_bytes(), plan_file.with_suffix(".csv").read_bytes()) == before
+
+
 def test_simulate_refuses_scenario_flags_with_a_plan_file(capsys, plan_file, no_work):
     for flag, value in (("--set", "control.kp=100"), ("--case", "III-C")):
         line = failure_line(run_main(capsys, "simulate", plan_file, flag, value, "--out", plan_file.parent / "x.npz"), 2)
