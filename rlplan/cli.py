@@ -188,7 +188,7 @@ def _print(args, text: str) -> None:
 # ---------------------------------------------------------------- commands
 
 def cmd_check(args) -> int:
-    from .optimal import OptimalOptions
+    from .optimal import OptimalOptions, final_intervals
     from .scenario import (BUILTIN, SPATIAL_BUILTIN, _robot_kind, load_spatial_scenario, optimal_table, read_document,
                            split_reference, toml_literal)
 
@@ -202,6 +202,7 @@ def cmd_check(args) -> int:
                      f"capture at {spatial.capture_time:g} s; hash {spatial.hash[:12]}")
         return EXIT_OK
     s = _scenario(args)
+    final_intervals(s.optimal, s.duration)  # as ``optimize`` would refuse it without flags
     # the [optimal] table's values that are not the defaults, as the table writes them
     table, defaults = optimal_table(s.optimal), optimal_table(OptimalOptions())
     changed = ", ".join(f"{key} = {toml_literal(value)}" for key, value in table.items() if value != defaults[key])

@@ -39,6 +39,11 @@ if TYPE_CHECKING:  # the optimal planner reads scenarios: its options are import
 BUILTIN = ("paper",)
 #: shipped spatial scenarios (``load_spatial_scenario``)
 SPATIAL_BUILTIN = ("spatial",)
+#: what each shipped file holds and the commands that read it, for a name given to another command
+SHIPPED_KINDS = {"paper": "'paper' is the shipped file of the paper's planar cases, for rlplan plan, simulate, "
+                          "optimize, check and reproduce",
+                 "spatial": "'spatial' is the shipped spatial scenario, for rlplan capture and check",
+                 "sweep-iii-c": "'sweep-iii-c' is the shipped sweep, for rlplan sweep"}
 ROBOT_KINDS = ("planar", "spatial")
 SPATIAL_NOT_PLANNED = ("a spatial robot's scenario is read with load_spatial_scenario (a tumbling object and a capture "
                        "time, planned by `rlplan capture`); its segments are planned through the Python API "
@@ -622,8 +627,8 @@ def read_document(source: str | Path, builtin: tuple[str, ...] = BUILTIN) -> tup
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
-            others = [name for name in BUILTIN + SPATIAL_BUILTIN + ("sweep-iii-c",) if name not in builtin]
-            hint = f" ({text_source!r} is a shipped file, but not of this kind)" if text_source in others else ""
+            shipped = split_reference(text_source)[0]
+            hint = f"; {SHIPPED_KINDS[shipped]}" if shipped in SHIPPED_KINDS and shipped not in builtin else ""
             raise ScenarioError("", f"cannot read {path}: {exc.strerror or exc}{hint}") from None
         except UnicodeDecodeError:
             raise ScenarioError("", f"{path} is not a UTF-8 text file") from None

@@ -695,6 +695,13 @@ def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
     assert result.stderr == "rlplan: warning: no C compiler found: the model is evaluated in process\n"
 
 
+def test_check_refuses_what_optimize_refuses_without_flags(capsys):
+    """A closing window of part of an interval: before, check said "valid" and optimize refused it."""
+    line = failure_line(run_main(capsys, "check", "paper:III-C", "--set", "optimal.final=7"), 2)
+    assert line.startswith("rlplan: optimal.final: must be a whole number of intervals (10 s each)"), line
+    assert_ok(run_main(capsys, "check", "paper:III-C", "--set", "optimal.final=20"))
+
+
 def test_check_reads_a_spatial_scenario_and_names_a_shipped_file_of_another_kind(capsys, tmp_path):
     result = run_main(capsys, "check", "spatial", "--set", "capture_time=70")
     assert_ok(result)
@@ -705,7 +712,13 @@ def test_check_reads_a_spatial_scenario_and_names_a_shipped_file_of_another_kind
     assert failure_line(run_main(capsys, "check", "spatial", "--set", "capture_time=-1"), 2) == (
         "rlplan: capture_time: must be positive, got -1.0")
     line = failure_line(run_main(capsys, "sweep", "paper", "--out", tmp_path / "s"), 2)
-    assert line == "rlplan: cannot read paper: No such file or directory ('paper' is a shipped file, but not of this kind)"
+    assert line == ("rlplan: cannot read paper: No such file or directory; 'paper' is the shipped file of the paper's "
+                    "planar cases, for rlplan plan, simulate, optimize, check and reproduce")
+    # a shipped file's name given to a command of another kind says which command reads it
+    for command, name, reader in (("plan", "spatial", "rlplan capture"), ("capture", "paper:III-B", "rlplan plan"),
+                                  ("plan", "sweep-iii-c", "rlplan sweep")):
+        line = failure_line(run_main(capsys, command, name, "--out", tmp_path / "x.npz" if command == "plan" else tmp_path / "c"), 2)
+        assert line.startswith(f"rlplan: cannot read {name}: ") and reader in line, line
 
 
 def test_a_value_rounded_to_zero_loses_its_sign_in_the_summary_table():
