@@ -31,7 +31,7 @@ from .errors import ScenarioError
 from .model import base_rates
 from .checks import is_finite
 from .formatting import formatted
-from .optimal import _interrupts_recorded, check_integer, check_non_negative
+from .optimal import _interrupts_recorded, check_integer, check_non_negative, check_positive, flags_named
 from .plan import Plan, norms
 from .profiles import Quintic
 from .scenario import SpatialScenario
@@ -44,6 +44,8 @@ TIP_EXCLUSION = 0.15
 SAMPLE_SPACING = 0.1
 #: the NLP's points in each hand's grasping stretch (fractions of it from the tip)
 HAND_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: the CaptureOptions fields ``rlplan capture`` sets, by flag: a bad value names the flag
+CAPTURE_FLAGS = {"capture.max_time": "--max-time", "capture.objective": "--objective", "capture.intervals": "--intervals"}
 #: capture error rows per arm: position, orientation, linear and angular velocity
 CAPTURE_ROWS = ("position", "orientation", "velocity", "angular velocity")
 
@@ -309,7 +311,8 @@ class CaptureOptions:
             raise ScenarioError("capture.objective", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         check_integer(self, "capture", "intervals", 2, 200)
         check_integer(self, "capture", "degree", 1, 9)
-        check_non_negative(self, "capture", ("S_margin", "clearance", "link_radius", "tip_exclusion", "max_time", "tolerance"))
+        check_non_negative(self, "capture", ("S_margin", "clearance", "link_radius", "tip_exclusion"))
+        check_positive(self, "capture", ("max_time", "tolerance"))  # IPOPT refuses zero only once the NLP is built
         if not (is_finite(self.dt) and self.dt > 0):
             raise ScenarioError("capture.dt", f"must be a positive number of seconds, got {self.dt!r}")
 
@@ -807,8 +810,9 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int, out) -> int:
     from .spatial_figures import spatial_figures
 
     scenario = load_spatial_scenario(args.scenario, overrides=tuple(args.set or ()))
-    options = CaptureOptions(max_time=args.max_time, objective=args.objective,
-                             **({} if args.intervals is None else {"intervals": args.intervals}))
+    given = {"max_time": args.max_time, "objective": args.objective, **({} if args.intervals is None else {"intervals": args.intervals})}
+    with flags_named(given, CAPTURE_FLAGS):
+        options = CaptureOptions(**given)
     backend = make_backend(scenario.robot.structure, args)
     result = capture_plan(scenario, backend, options)
     if not result.success:

@@ -268,9 +268,7 @@ class OptimalOptions:
             raise ScenarioError("optimal.pd_base_rate",
                                 f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
         # IPOPT refuses a zero tolerance or time limit only once the NLP is built
-        for name in ("mu_init", "max_time", "tolerance"):
-            if not (is_finite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ScenarioError(f"optimal.{name}", f"must be a positive number, got {getattr(self, name)!r}")
+        check_positive(self, "optimal", ("mu_init", "max_time", "tolerance"))
         check_non_negative(self, "optimal", ("S_margin", "J_margin", "clearance", "tip_exclusion", "jerk_weight", "orientation_weight"))
         if not isinstance(self.orientation, dict):
             raise ScenarioError("optimal.orientation", "must map arm indices to angles (rad)")
@@ -295,6 +293,14 @@ def check_integer(options, prefix: str, name: str, low: int, high: int) -> None:
     value = getattr(options, name)
     if not (is_integer(value) and low <= value <= high):
         raise ScenarioError(f"{prefix}.{name}", f"must be an integer from {low} to {high}, got {value!r}")
+
+
+def check_positive(options, prefix: str, names: tuple[str, ...]) -> None:
+    """ScenarioError naming the first of ``names`` that is not a positive finite number."""
+    for name in names:
+        value = getattr(options, name)
+        if not (is_finite(value) and value > 0):
+            raise ScenarioError(f"{prefix}.{name}", f"must be a positive number, got {value!r}")
 
 
 def check_non_negative(options, prefix: str, names: tuple[str, ...]) -> None:
@@ -1539,13 +1545,14 @@ WARM_STRATEGIES = ("none", "A", "B", "C")
 
 
 @contextlib.contextmanager
-def _flags_named(given):
-    """Re-raise an OptimalOptions field's ScenarioError under the command-line flag that set it
-    (a field in ``given``; one from the scenario's [optimal] table keeps its own name)."""
+def flags_named(given, flags: dict[str, str] = FLAGS):
+    """Re-raise an options field's ScenarioError under the command-line flag that set it (a
+    field in ``given``, by its name after the table's prefix, of ``flags``: {field: flag}); one
+    from the scenario's table keeps its own name."""
     try:
         yield
     except ScenarioError as exc:
-        flag = next((FLAGS[f] for f in FLAGS if f.removeprefix("optimal.") in given
+        flag = next((flags[f] for f in flags if f.split(".", 1)[1] in given
                      and (exc.field == f or exc.field.startswith(f + "."))), None)
         if flag is None:
             raise
@@ -1587,7 +1594,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
         given["capture_angular_velocity"] = tuple(turning)
     if args.orientation:
         given["orientation"] = _arm_angles(args.orientation, arms, "--orientation")
-    with _flags_named(given):
+    with flags_named(given):
         options = replace(scenario.optimal, **given)
         check_turning(scenario.robot.structure, options.capture_angular_velocity)
         final_intervals(options, scenario.duration)  # with --intervals' count, before any work
@@ -1603,7 +1610,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     backend = make_backend(scenario.robot.structure, args)
     if strategy:
         warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
-    with _flags_named(given):
+    with flags_named(given):
         result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")

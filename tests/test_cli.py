@@ -494,10 +494,10 @@ def test_optimize_takes_the_scenario_s_optimal_table_and_a_flag_replaces_one_val
 def test_only_an_option_a_flag_gave_is_named_by_the_flag():
     """An [optimal] table's value that fails (e.g. on the case's start) keeps its own name."""
     from rlplan.errors import ScenarioError
-    from rlplan.optimal import _flags_named
+    from rlplan.optimal import flags_named
 
     for given, field in (({"capture_angular_velocity": (1,)}, "--capture-angular-velocity"), ({}, "optimal.capture_angular_velocity")):
-        with pytest.raises(ScenarioError) as info, _flags_named(given):
+        with pytest.raises(ScenarioError) as info, flags_named(given):
             raise ScenarioError("optimal.capture_angular_velocity", "singular at the start")
         assert info.value.field == field
 
@@ -672,7 +672,7 @@ def test_small_flags_are_checked(capsys, no_work, plan_file):
     line = failure_line(run_main(capsys, "animate", plan_file, "--frames", "1", "--out", plan_file.parent / "a.gif"), 2)
     assert line == "rlplan: --frames: must be at least 2, got 1"
     line = failure_line(run_main(capsys, "capture", "--intervals", "0", "--out", plan_file.parent / "capture"), 2)
-    assert line.startswith("rlplan: capture.intervals: ")
+    assert line == "rlplan: --intervals: must be an integer from 2 to 200, got 0"  # the flag, not capture.intervals
     line = failure_line(run_main(capsys, "simulate", plan_file, "--kp", "-1", "--out", plan_file.parent / "k.npz"), 2)
     assert line == "rlplan: --kp: must be a non-negative number, got -1.0"
 
@@ -693,6 +693,12 @@ def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
         result = run_main(capsys, "info")
     assert result.returncode == 0
     assert result.stderr == "rlplan: warning: no C compiler found: the model is evaluated in process\n"
+
+
+def test_capture_refuses_a_zero_time_limit_by_its_flag_before_any_work(capsys, tmp_path, no_work):
+    """Before, --max-time 0 passed (IPOPT refused it only after the minute-long build)."""
+    line = failure_line(run_main(capsys, "capture", "spatial", "--max-time", "0", "--out", tmp_path / "c"), 2)
+    assert line == "rlplan: --max-time: must be a positive number, got 0.0"
 
 
 def test_check_refuses_what_optimize_refuses_without_flags(capsys):
