@@ -589,7 +589,8 @@ def apply_override(document: dict, assignment: str) -> dict:
     for piece in path.split("."):
         tokens = _PATH_PART.findall(piece)
         if not tokens or "".join(n or f"[{i}]" for n, i in tokens) != piece:
-            raise ScenarioError(path, f"cannot read the path part {piece!r}")
+            hint = f" (a list item is written [{piece}], as in robot.arms[0].links[1].mass)" if piece.isdigit() else ""
+            raise ScenarioError(path, f"cannot read the path part {piece!r}{hint}")
         parts += [n if n else int(i) for n, i in tokens]
     out = copy.deepcopy(document)
     node, walked = out, ""

@@ -719,6 +719,8 @@ def test_impossible_scenarios_are_refused_by_load_scenario_and_overrides():
     ("segments[5].duration=3", "segments[5].duration", "segments has 1 entry: [5] does not exist"),
     ("segments[0].independent[9]=1", "segments[0].independent[9]", "segments[0].independent has 5 entries: [9] does not exist"),
     ("segments.duration=3", "segments.duration", "segments is a list, not a table: it has no key 'duration'"),
+    ("robot.arms.0.links.0.mass=1", "robot.arms.0.links.0.mass",
+     "cannot read the path part '0' (a list item is written [0], as in robot.arms[0].links[1].mass)"),
 ])
 def test_an_override_into_what_is_not_there_names_the_path(override, field, message):
     """Not a KeyError or an AttributeError from inside the parser: the path, and what it ran into."""
