@@ -388,11 +388,12 @@ def cmd_figures(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from .figures import animate_plan
+    from .figures import animate_plan, movie_writer
     from .results import load_plan
 
     if args.frames < 2:
         raise ScenarioError("--frames", f"must be at least 2, got {args.frames}")
+    movie_writer(Path(args.out), field="--out")  # the format the name asks for, before any work
     source = Path(args.plan)
     plan, s = load_plan(source), _scenario_of_plan(source)
     writable(args.out)
@@ -574,7 +575,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="figures", help="output folder (default: figures)")
     p.set_defaults(run=cmd_figures)
     p = sub.add_parser("animate", parents=[common], help="animate a plan file (GIF, or MP4 with ffmpeg)")
-    p.add_argument("plan"), p.add_argument("--out", default="plan.gif"), p.add_argument("--frames", type=int, default=120)
+    p.add_argument("plan", help="a plan file (.npz) written by plan, optimize or reproduce")
+    p.add_argument("--out", default="plan.gif", help="the movie: a .gif, or an .mp4 (needs ffmpeg); default plan.gif")
+    p.add_argument("--frames", type=int, default=120, help="frames, spread evenly over the plan (default 120)")
     p.set_defaults(run=cmd_animate)
     p = sub.add_parser("codegen", parents=[common], help="generate and compile the model's C functions")
     p.add_argument("--scenario", default="paper", help="build for this scenario's robot structure (default: paper)")

@@ -23,6 +23,7 @@ from matplotlib.patches import Circle, Polygon
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .errors import ScenarioError
 from .pipeline import CaseRun, run_case
 from .plan import Plan
 from .results import atomic_write_bytes
@@ -348,24 +349,32 @@ def paper_figures(out_dir: str | Path, backend_prefer: str = "auto", progress: C
 
 # ---------------------------------------------------------------- animation
 
+def movie_writer(path: Path, fps: int = 20, field: str = "path"):
+    """The matplotlib writer of the movie ``path`` names: a .gif (Pillow), or an .mp4 through
+    ffmpeg; ScenarioError naming ``field`` for another suffix, or an .mp4 without ffmpeg."""
+    from matplotlib import animation  # local: only animations need it
+
+    suffix = Path(path).suffix.lower()
+    if suffix == ".gif":
+        return animation.PillowWriter(fps=fps)
+    if suffix != ".mp4":
+        raise ScenarioError(field, f"must name a .gif or an .mp4 file, got {str(path)!r}")
+    if not animation.writers.is_available("ffmpeg"):
+        raise ScenarioError(field, f"an .mp4 needs ffmpeg, which is not installed: name a .gif instead of {str(path)!r}")
+    return animation.FFMpegWriter(fps=fps)
+
+
 def animate_plan(plan: Plan, scenario: Scenario, backend: Backend, path: str | Path, fps: int = 20,
                  frames: int = 120, dpi: int = 80) -> Path:
     """An animation of the robot following ``plan`` (the motion behind the paper's snapshot figures).
 
-    MP4 through ffmpeg when it is available, else a GIF (the suffix becomes .gif); the file is
-    written through a temporary file and a rename. Returns the written path.
+    A GIF or, through ffmpeg, an MP4, as the suffix of ``path`` says (``movie_writer``); the file
+    is written through a temporary file and a rename. Returns the written path.
     """
     from matplotlib import animation  # local: only animations need it
 
-    path = Path(path)
-    if animation.writers.is_available("ffmpeg"):
-        out = path if path.suffix else path.with_suffix(".mp4")
-        writer = animation.FFMpegWriter(fps=fps)
-    else:
-        out = path.with_suffix(".gif")
-        if path.suffix.lower() != ".gif":
-            log.info("ffmpeg is not available: writing %s as a GIF", out)
-        writer = animation.PillowWriter(fps=fps)
+    out = Path(path)
+    writer = movie_writer(out, fps)
     out.parent.mkdir(parents=True, exist_ok=True)
 
     structure = backend.structure

@@ -671,6 +671,8 @@ def test_small_flags_are_checked(capsys, no_work, plan_file):
     assert line.startswith("rlplan: --backend: ")
     line = failure_line(run_main(capsys, "animate", plan_file, "--frames", "1", "--out", plan_file.parent / "a.gif"), 2)
     assert line == "rlplan: --frames: must be at least 2, got 1"
+    line = failure_line(run_main(capsys, "animate", plan_file, "--out", plan_file.parent / "a.txt"), 2)
+    assert line.startswith("rlplan: --out: must name a .gif or an .mp4 file")
     line = failure_line(run_main(capsys, "capture", "--intervals", "0", "--out", plan_file.parent / "capture"), 2)
     assert line == "rlplan: --intervals: must be an integer from 2 to 200, got 0"  # the flag, not capture.intervals
     line = failure_line(run_main(capsys, "simulate", plan_file, "--kp", "-1", "--out", plan_file.parent / "k.npz"), 2)

@@ -194,13 +194,20 @@ def test_paper_figures_writes_every_png(tmp_path, runs, paper_backend):
     assert sum(m.startswith("wrote") for m in messages) == 21
 
 
-def test_animate_plan_writes_a_movie(tmp_path, case_run, paper_backend):
+def test_animate_plan_writes_the_movie_its_name_asks_for(tmp_path, case_run, paper_backend):
+    """A .gif, or an .mp4 through ffmpeg; without ffmpeg an .mp4 is refused by name (it was
+    written as a GIF beside it, and any other suffix too)."""
+    from rlplan.errors import ScenarioError
+
     run = case_run("III-B")
-    written = figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.mp4", fps=5, frames=4)
-    assert written.exists() and written.stat().st_size > 1000
-    head = written.read_bytes()[:12]
+    written = figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.gif", fps=5, frames=4)
+    assert written == tmp_path / "motion.gif" and written.read_bytes()[:4] == b"GIF8" and written.stat().st_size > 1000
     if animation.writers.is_available("ffmpeg"):
-        assert written.suffix == ".mp4" and head[4:8] == b"ftyp"
+        movie = figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.mp4", fps=5, frames=4)
+        assert movie == tmp_path / "motion.mp4" and movie.read_bytes()[4:8] == b"ftyp"
     else:
-        assert written.suffix == ".gif" and head[:4] == b"GIF8"
-    assert [p.name for p in tmp_path.iterdir()] == [written.name]
+        with pytest.raises(ScenarioError, match="an .mp4 needs ffmpeg, which is not installed"):
+            figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.mp4", fps=5, frames=4)
+    with pytest.raises(ScenarioError, match=r"must name a .gif or an .mp4 file, got '.*motion.txt'"):
+        figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.txt", fps=5, frames=4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["motion.gif"] + ["motion.mp4"] * animation.writers.is_available("ffmpeg"))
