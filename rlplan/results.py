@@ -97,11 +97,23 @@ def _digest(array: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(array).tobytes() + str(array.dtype).encode() + str(array.shape).encode()).hexdigest()
 
 
+#: the header's field holding the checksum of the rest of the header
+HEADER_DIGEST = "header_sha256"
+
+
+def _header_digest(header: dict) -> str:
+    """sha256 of the header's fields but its own checksum, as canonical JSON."""
+    rest = {k: v for k, v in header.items() if k != HEADER_DIGEST}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def save_arrays(path: Path, kind: str, arrays: dict[str, np.ndarray], header: dict) -> Path:
-    """An npz of ``arrays`` with a ``header`` (JSON) that checksums them."""
+    """An npz of ``arrays`` with a ``header`` (JSON) that checksums them and itself."""
     header = {**header, "format": FORMAT, "kind": kind, "arrays": {k: _digest(np.asarray(v)) for k, v in arrays.items()}}
+    header = json.loads(json.dumps(header, default=str))  # the values as they will be read back
+    header[HEADER_DIGEST] = _header_digest(header)
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, __header__=np.frombuffer(json.dumps(header, default=str).encode(), dtype=np.uint8), **arrays)
+    np.savez_compressed(buffer, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
     return atomic_write_bytes(path, buffer.getvalue())
 
 
@@ -137,6 +149,10 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
         raise ResultFileError(f"{path}: the header is corrupted (not a table of fields)")
     if header.get("format") != FORMAT or header.get("kind") != kind:
         raise ResultFileError(f"{path}: expected a {FORMAT} {kind!r} file, found {header.get('format')!r} {header.get('kind')!r}")
+    # files written before 2026-12-24 have no header checksum: their arrays' checksums still hold
+    if HEADER_DIGEST in header and header[HEADER_DIGEST] != _header_digest(header):
+        raise ResultFileError(f"{path}: the header does not match its checksum (its scenario, metadata or "
+                              "checksums were modified)")
     expected = header.get("arrays", {})
     if set(expected) != set(contents):
         raise ResultFileError(f"{path}: arrays {sorted(set(expected) ^ set(contents))} are missing or unexpected")

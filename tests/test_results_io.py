@@ -16,7 +16,7 @@ import pytest
 from rlplan.errors import ResultFileError
 from rlplan.plan import Plan
 from rlplan.planner import plan_segments
-from rlplan.results import FORMAT, PLAN_ARRAYS, load_arrays, load_plan, plan_metadata, save_arrays, save_plan
+from rlplan.results import FORMAT, HEADER_DIGEST, PLAN_ARRAYS, load_arrays, load_plan, plan_metadata, save_arrays, save_plan
 from rlplan.scenario import build_scenario, load_scenario, resolve_document, read_document
 
 
@@ -202,6 +202,10 @@ def _header_json(members) -> dict:
 
 
 def _set_header(members, header) -> None:
+    """A header written in place of the file's; a table without its checksum, as a file from
+    before the header was checksummed has, so that what is read past the checksum is tested."""
+    if isinstance(header, dict):
+        header = {k: v for k, v in header.items() if k != HEADER_DIGEST}
     members["__header__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
 
 
@@ -218,6 +222,19 @@ TAMPERING = {
     "array-removed": (lambda m: m.pop("residual"), "residual"),
     "array-added": (lambda m: m.update(extra=np.zeros(3)), "extra"),
 }
+
+
+def test_an_edited_header_is_refused_and_a_file_from_before_its_checksum_still_reads(short_plan, tmp_path):
+    """A PD gain edited in a plan's recorded scenario: before, ``rlplan simulate`` tracked the
+    plan with it and said nothing (4.6e-05 rad/s against 4.5e-06)."""
+    path = save_plan(short_plan, tmp_path / "plan.npz", {"scenario": {"control": {"kp": 49.0}}})
+    header = _header_json(dict(np.load(path)))
+    edited = {**header, "metadata": {"scenario": {"control": {"kp": 4.0}}}}
+    _resave(path, lambda m: m.update(__header__=np.frombuffer(json.dumps(edited).encode(), dtype=np.uint8)))
+    with pytest.raises(ResultFileError, match="the header does not match its checksum"):
+        load_plan(path)
+    _resave(path, lambda m: _set_header(m, edited))  # as rlplan wrote it before 2026-12-24: no header checksum
+    assert plan_metadata(path)["scenario"]["control"]["kp"] == 4.0
 
 
 @pytest.mark.parametrize("tampering", list(TAMPERING))
