@@ -2,8 +2,8 @@
 and CasADi's CVODES, at equal accuracy, on 120 s of torque-free motion of the paper's robot.
 
 Accuracy is the largest relative change of kinetic energy and of the momenta (all conserved);
-each method is run at tolerances that bring it to about 1e-10. Run:
-    python benchmarks/integrators.py
+each method is run at tolerances that bring it to about 1e-10. Run (SciPy is the "bench" extra):
+    pip install -e ".[bench]" && python benchmarks/integrators.py
 """
 
 from __future__ import annotations
@@ -12,7 +12,11 @@ import time
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
+
+try:
+    from scipy.integrate import solve_ivp
+except ModuleNotFoundError:
+    raise SystemExit('benchmarks/integrators.py compares with SciPy\'s DOP853: pip install -e ".[bench]"') from None
 
 from rlplan.backend import load_backend
 from rlplan.calls import Buffered

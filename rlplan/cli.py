@@ -407,8 +407,9 @@ def cmd_codegen(args) -> int:
     from .scenario import load_robot
 
     structures = [_structure(args.structure)] if args.structure else [load_robot(args.scenario).structure]
+    out = writable(args.out, folder=True) if args.out else None
     for structure in structures:
-        result = generate(structure, Path(args.out) if args.out else None, force=args.force)
+        result = generate(structure, out, force=args.force)
         _print(args, f"{structure}: {'reused' if result.reused else 'built'} {result.folder} in {result.seconds:.2f} s")
     return EXIT_OK
 

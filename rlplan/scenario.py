@@ -632,14 +632,20 @@ def read_document(source: str | Path, builtin: tuple[str, ...] = BUILTIN) -> tup
             hint = f"; {SHIPPED_KINDS[shipped]}" if shipped in SHIPPED_KINDS and shipped not in builtin else ""
             raise ScenarioError("", f"cannot read {path}: {exc.strerror or exc}{hint}") from None
         except UnicodeDecodeError:
-            raise ScenarioError("", f"{path} is not a UTF-8 text file") from None
+            raise ScenarioError("", f"{path} is not a UTF-8 text file{_not_toml(path)}") from None
         label = path.stem
     try:
         return tomllib.loads(text), label
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("", f"{text_source} is not valid TOML: {exc}") from None
+        raise ScenarioError("", f"{text_source} is not valid TOML: {exc}{_not_toml(Path(text_source))}") from None
     except RecursionError:
         raise ScenarioError("", f"{text_source} is not valid TOML: nested too deeply") from None
+
+
+def _not_toml(path: Path) -> str:
+    """A hint for a file of another kind given as a scenario: a plan's CSV, a figure ..."""
+    suffix = path.suffix.lower()
+    return "" if suffix in ("", ".toml") else f" (a scenario is a .toml file; {path.name} is a {suffix} file)"
 
 
 def split_reference(reference: str) -> tuple[str, str | None]:

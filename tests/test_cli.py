@@ -703,6 +703,19 @@ def test_capture_refuses_a_zero_time_limit_by_its_flag_before_any_work(capsys, t
     assert line == "rlplan: --max-time: must be a positive number, got 0.0"
 
 
+def test_a_file_of_another_kind_is_named_as_such(capsys, tmp_path, plan_file):
+    """A figure given to check, a plan's CSV given to simulate, a file as codegen's folder."""
+    figure = tmp_path / "figure.png"
+    figure.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    line = failure_line(run_main(capsys, "check", figure), 2)
+    assert line == f"rlplan: {figure} is not a UTF-8 text file (a scenario is a .toml file; figure.png is a .png file)"
+    csv_file = plan_file.with_suffix(".csv")
+    line = failure_line(run_main(capsys, "simulate", csv_file, "--out", tmp_path / "s.npz"), 2)
+    assert line.startswith(f"rlplan: {csv_file} is not valid TOML: ") and line.endswith(f"{csv_file.name} is a .csv file)")
+    line = failure_line(run_main(capsys, "codegen", "--out", figure), 2)
+    assert line == f"rlplan: --out: {figure} is a file, not a folder"
+
+
 def test_check_refuses_what_optimize_refuses_without_flags(capsys):
     """A closing window of part of an interval: before, check said "valid" and optimize refused it."""
     line = failure_line(run_main(capsys, "check", "paper:III-C", "--set", "optimal.final=7"), 2)
