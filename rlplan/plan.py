@@ -45,8 +45,11 @@ class Stop:
     segment: int
 
     def describe(self) -> str:
-        return (f"{self.reason} at t = {self.time:.3f} s in segment {self.segment}: "
-                f"S({self.matrix}) = {self.S:.3e}")
+        where = f"{self.reason} at t = {self.time:.3f} s in segment {self.segment}"
+        if self.reason == INACCURATE:
+            return (f"{where}: the step error estimate stayed over the tolerance at the finest step "
+                    f"(S({self.matrix}) = {self.S:.3e} there)")
+        return f"{where}: S({self.matrix}) = {self.S:.3e}"
 
 
 @dataclass(frozen=True)
