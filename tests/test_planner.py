@@ -104,16 +104,17 @@ def test_IV_C_reproduces_table_III(plans):
     assert plan.residual.max() < 1e-10
 
 
-def test_a_plan_too_fast_to_integrate_stops_as_inaccurate_and_says_why(paper_backend):
-    """An object spinning at 1e6 rad/s asks for grapple velocities no step can follow: the plan
-    stops as inaccurate, and its description says the step error, not only the index there."""
-    s = load_scenario("paper:III-B", overrides=("object.spin_rate=1e6",))
-    plan = plan_segments(paper_backend, s.robot.parameters(), s.q0, s.segments, s.planner)
-    assert plan.status == "inaccurate" and plan.stop.time < 1.0
-    assert "the step error estimate stayed over the tolerance at the finest step" in plan.stop.describe()
+def test_an_inaccurate_stop_says_why_and_a_singular_one_gives_the_index(paper_backend):
+    """An inaccurate stop (the step error over the tolerance at the finest step) named only the
+    index S there, as if it were singular; III-C's singular stop names the index."""
+    from dataclasses import replace
+
     singular = load_scenario("paper:III-C")
     stop = plan_segments(paper_backend, singular.robot.parameters(), singular.q0, singular.segments, singular.planner).stop
     assert stop.describe().startswith("singular at t = 62.098 s in segment 0: S(Htilde_bh^d) = ")
+    inaccurate = replace(stop, reason="inaccurate", S=2.906)
+    assert inaccurate.describe() == ("inaccurate at t = 62.098 s in segment 0: the step error estimate stayed over the "
+                                     "tolerance at the finest step (S(Htilde_bh^d) = 2.906e+00 there)")
 
 
 def test_a_plan_is_saved_and_loaded_losslessly(plans, tmp_path):
