@@ -306,8 +306,9 @@ def _print_limits(args, label: str, uses) -> None:
 
 
 def _cell(value, fmt: str) -> str:
-    """``value`` formatted (``formatted``: a rounding to zero without its sign); "-" for none."""
-    if value is None or value == "":
+    """``value`` formatted (``formatted``: a rounding to zero without its sign); "-" for none
+    (NaN included: a singular plan's target error, which summary.json writes as null)."""
+    if value is None or value == "" or (isinstance(value, (float, np.floating)) and np.isnan(value)):
         return "-"
     return formatted(value, fmt)
 

@@ -746,7 +746,7 @@ def test_a_value_rounded_to_zero_loses_its_sign_in_the_summary_table():
     from rlplan.cli import _cell
 
     assert [_cell(v, "{:.3f}") for v in (-1e-14, -0.013, 0.0, None, -np.inf, np.nan)] == ["0.000", "-0.013", "0.000", "-", "-inf",
-                                                                                         "nan"]
+                                                                                         "-"]
     assert _cell(-2e-5, "{:.1e}") == "-2.0e-05" and _cell("ok", "{}") == "ok"
 
 
