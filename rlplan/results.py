@@ -25,7 +25,9 @@ import numpy as np
 from .errors import ResultFileError
 from .plan import Plan, SegmentRecord, Stop
 
-FORMAT = "rlplan-result/1"
+FORMAT = "rlplan-result/2"
+#: the formats read, each with whether its header must checksum itself: the first version's did not
+READABLE = {"rlplan-result/1": False, FORMAT: True}
 PLAN_ARRAYS = ("t", "q", "qdot", "qddot", "x_h", "xdot_h", "S", "S_J_g", "S_J_g_arms", "segment", "residual", "error")
 
 
@@ -147,10 +149,10 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
         raise ResultFileError(f"{path}: the header is corrupted") from None
     if not isinstance(header, dict) or not isinstance(header.get("arrays", {}), dict):
         raise ResultFileError(f"{path}: the header is corrupted (not a table of fields)")
-    if header.get("format") != FORMAT or header.get("kind") != kind:
+    if header.get("format") not in READABLE or header.get("kind") != kind:
         raise ResultFileError(f"{path}: expected a {FORMAT} {kind!r} file, found {header.get('format')!r} {header.get('kind')!r}")
-    # files written before 2026-12-24 have no header checksum: their arrays' checksums still hold
-    if HEADER_DIGEST in header and header[HEADER_DIGEST] != _header_digest(header):
+    # a file of the first format (before 2026-12-24) has no header checksum: its arrays' checksums still hold
+    if READABLE[header["format"]] and header.get(HEADER_DIGEST) != _header_digest(header):
         raise ResultFileError(f"{path}: the header does not match its checksum (its scenario, metadata or "
                               "checksums were modified)")
     expected = header.get("arrays", {})

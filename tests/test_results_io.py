@@ -202,10 +202,10 @@ def _header_json(members) -> dict:
 
 
 def _set_header(members, header) -> None:
-    """A header written in place of the file's; a table without its checksum, as a file from
-    before the header was checksummed has, so that what is read past the checksum is tested."""
-    if isinstance(header, dict):
-        header = {k: v for k, v in header.items() if k != HEADER_DIGEST}
+    """A header written in place of the file's; a table as the first format wrote it, without
+    its checksum, so that what is read past the checksum is tested."""
+    if isinstance(header, dict) and header.get("format") == FORMAT:
+        header = {**{k: v for k, v in header.items() if k != HEADER_DIGEST}, "format": "rlplan-result/1"}
     members["__header__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
 
 
@@ -233,7 +233,11 @@ def test_an_edited_header_is_refused_and_a_file_from_before_its_checksum_still_r
     _resave(path, lambda m: m.update(__header__=np.frombuffer(json.dumps(edited).encode(), dtype=np.uint8)))
     with pytest.raises(ResultFileError, match="the header does not match its checksum"):
         load_plan(path)
-    _resave(path, lambda m: _set_header(m, edited))  # as rlplan wrote it before 2026-12-24: no header checksum
+    without = {k: v for k, v in edited.items() if k != HEADER_DIGEST}  # the checksum taken out: still refused
+    _resave(path, lambda m: m.update(__header__=np.frombuffer(json.dumps(without).encode(), dtype=np.uint8)))
+    with pytest.raises(ResultFileError, match="the header does not match its checksum"):
+        load_plan(path)
+    _resave(path, lambda m: _set_header(m, edited))  # a file of the first format (before 2026-12-24): no checksum
     assert plan_metadata(path)["scenario"]["control"]["kp"] == 4.0
 
 
