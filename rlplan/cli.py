@@ -1,8 +1,9 @@
 """The ``rlplan`` command line: plan, simulate, optimise, draw and reproduce from scenario files.
 
 Exit codes: 0 success; 2 bad input (scenario, file, arguments); 3 the plan stopped at a
-singularity or could not meet its accuracy; 4 the optimisation did not converge; 5 building
-the generated code failed; 130 interrupted. Failures print one line naming the reason. A sweep
+singularity or could not meet its accuracy; 4 the optimisation (or a capture) did not converge
+or its verified plan failed a check (collides, over a joint limit); 5 building the generated
+code failed; 130 interrupted. Failures print one line naming the reason. A sweep
 exits 0 when every case ran, whatever the cases' outcomes: those are its results.
 """
 
@@ -173,10 +174,13 @@ def _out_paths(args, scenario, suffix: str, source: Path | None = None, reads: t
         variant = "" if shipped else f"-{scenario.hash[:8]}"
         out = Path("results") / f"{scenario.label.replace(':', '_')}{variant}-{suffix}.npz"
     csv_path = out.with_suffix(".csv")
+    if getattr(args, "scenario", None):  # the scenario file is read too
+        reads = (*reads, Path(split_reference(args.scenario)[0]))
     for written in (out, csv_path):
         read = next((r for r in reads if r.exists() and written.exists() and r.samefile(written)), None)
         if read is not None:
-            raise ScenarioError("--out" if args.out else "", f"{written} is {read}, which this command reads: name another file")
+            raise ScenarioError("--out" if args.out else "", f"{written} is {read}, which this command reads: "
+                                                             + ("name another file" if args.out else "give --out another file"))
     return writable(out), writable(csv_path)
 
 

@@ -56,19 +56,20 @@ arriving from outside the object (``APPROACH``: at capture it moves with its gra
 its distance r from the object's centre has r' = 0, and r'' >= 0 keeps it outside just before;
 the clearance rows cannot see that, their last point before capture is a quarter interval
 earlier), and then, while it collides, with the violated clearance raised by twice the depth
-found and ``BACK_OFF`` (``REFINEMENTS`` more solves at most). A refinement that fails leaves
-the last verified plan as the answer. Every re-solve starts from the previous solve's solution.
-A refinement (margins at more points, a clearance backed off, a joint's limit lowered: the
-optimum moves a little) also starts from its multipliers (``_multipliers``) and a small
-barrier; one that fails (within REFINE_ITERATIONS and REFINE_TIME of ``max_time``) is solved
-again from the same start with a first solve's barrier (``FIRST_SOLVE``), as the same re-solve,
-not one more. A re-solve for the PD target starts with a first solve's barrier: it lowers the
-estimate's bound by TIGHTEN times the target over the simulated rate and adds the jump rows, so
-its start may violate them widely, and a small barrier there wandered (to the 60 s limit on the
-shipped sweep at 90 s, 0 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's 25
-optimal cases: 18 within every target and 6 over the PD target, against 14 and 10 with every
-re-solve at a small barrier from zero multipliers and three re-solves (README); on 2026-12-24,
-with the approach rows, 19 and 6, and none colliding.
+found and ``BACK_OFF`` (``REFINEMENTS`` re-solves at most, each solved a second time if it
+fails: up to 1 + 2 REFINEMENTS solves). A refinement that fails leaves the last verified plan
+as the answer. Every re-solve starts from the previous solve's solution. A refinement (margins
+at more points, a clearance backed off, a joint's limit lowered: the optimum moves a little)
+also starts from its multipliers (``_multipliers``) and a small barrier; one that fails (within
+REFINE_ITERATIONS and REFINE_TIME of ``max_time``) is solved again from the same start with a
+first solve's barrier (``FIRST_SOLVE``), as the same re-solve, not one more. A re-solve for the
+PD target starts with a first solve's barrier: it lowers the estimate's bound by TIGHTEN times
+the target over the simulated rate and adds the jump rows, so its start may violate them
+widely, and a small barrier there wandered (to the 60 s limit on the shipped sweep at 90 s, 0
+rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's 25 optimal cases: 18 within
+every target and 6 over the PD target, against 14 and 10 with every re-solve at a small barrier
+from zero multipliers and three re-solves (README); on 2026-12-24, with the approach rows, 19
+and 6, and none colliding.
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
@@ -398,7 +399,8 @@ class OptimalResult:
     min_clearance: float = float("nan")
     #: further solves: with the margins at every quarter point, then with backed-off clearances
     #: (the plans before collided between the constraint points), or with a lower PD estimate
-    #: bound (the plan before turned the base too fast under PD)
+    #: bound (the plan before turned the base too fast under PD); a failed refinement's second
+    #: try counts as one
     refinements: int = 0
     #: max |ω_b| (rad/s) of the plan simulated under the scenario's PD law; nan when not asked
     pd_max_omega_base: float = float("nan")

@@ -113,6 +113,10 @@ class Axis:
     values: tuple
     source: str
 
+    def __post_init__(self) -> None:
+        if isinstance(self.values, list):  # a list from code: a tuple, as the file's are
+            object.__setattr__(self, "values", tuple(self.values))
+
 
 @dataclass(frozen=True)
 class Case:
@@ -347,8 +351,9 @@ def _check_axis(axis: Axis, path: str, before: Sequence[str]) -> None:
         raise ScenarioError(f"{path}.field", f"{axis.field!r} is already swept by another axis")
     if axis.source not in SOURCES:
         raise ScenarioError(f"{path}.source", f"must be one of {', '.join(SOURCES)}, got {axis.source!r}")
-    if not isinstance(axis.values, tuple) or not axis.values:
-        raise ScenarioError(f"{path}.{axis.source}", f"must be a non-empty tuple of values, got {axis.values!r}")
+    if not isinstance(axis.values, (tuple, list)):
+        raise ScenarioError(f"{path}.{axis.source}", f"must be a non-empty list of values, got {axis.values!r}")
+    _listed(list(axis.values), f"{path}.{axis.source}", None)  # values, each a number, string or boolean, none repeated
     if axis.field == CAPTURE_TIME:
         for j, value in enumerate(axis.values):
             where = f"{path}.values[{j}]" if axis.source == "values" else f"{path}.{axis.source}"

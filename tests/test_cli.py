@@ -648,6 +648,10 @@ def test_a_result_is_not_written_over_the_file_it_is_made_from(capsys, plan_file
         line = failure_line(run_main(capsys, *command), 2)
         assert line.startswith(f"rlplan: --out: {plan_file} is {plan_file}, which this command reads"), line
     assert (plan_file.read_bytes(), plan_file.with_suffix(".csv").read_bytes()) == before
+    scenario = plan_file.parent / "scenario.csv"  # a scenario named .csv: the plan's CSV would replace it
+    scenario.write_text(PAPER_TEXT)
+    line = failure_line(run_main(capsys, "plan", f"{scenario}:III-B", "--out", scenario.with_suffix(".npz")), 2)
+    assert line.startswith(f"rlplan: --out: {scenario} is {scenario}, which this command reads") and scenario.read_text() == PAPER_TEXT
 
 
 def test_simulate_refuses_scenario_flags_with_a_plan_file(capsys, plan_file, no_work):

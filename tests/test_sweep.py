@@ -558,6 +558,8 @@ def test_a_sweep_made_in_code_holds_its_files_contents():
     ((("object.spin_rate", (0.02,)),), "capture_time", "sweep.chain"),
     ((("object.no_such_field", (0.02,)),), None, "sweep.axes[0].values[0]"),
     ((("object.spin_rate", (0.02, "fast")),), None, "sweep.axes[0].values[1]"),
+    ((("object.spin_rate", (0.02, 0.03, 0.02)),), None, "sweep.axes[0].values[2]"),
+    ((("object.spin_rate", (0.02, None)),), None, "sweep.axes[0].values[1]"),
     ((("capture_time", (100.0, -5.0)),), None, "sweep.axes[0].values[1]"),
 ])
 def test_a_sweep_made_in_code_is_checked_like_a_sweep_file(axes, chain, field):
@@ -569,6 +571,14 @@ def test_a_sweep_made_in_code_is_checked_like_a_sweep_file(axes, chain, field):
     with pytest.raises(ScenarioError) as info:
         Sweep("code", "paper:III-C", "paper:III-C", tuple(Axis(f, v, "values") for f, v in axes), ("baseline",), chain=chain)
     assert info.value.field == field
+
+
+def test_an_axis_made_in_code_takes_a_list_of_values():
+    from rlplan.sweep import Axis, Sweep
+
+    axis = Axis("object.spin_rate", [0.02, 0.03], "values")
+    assert axis.values == (0.02, 0.03)
+    assert len(Sweep("code", "paper:III-C", "paper:III-C", (axis,), ("baseline",)).cases()) == 2
 
 
 def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, monkeypatch):
