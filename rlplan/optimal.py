@@ -264,7 +264,7 @@ class OptimalOptions:
         if self.final is not None and not (is_finite(self.final) and self.final > 0):
             raise ScenarioError("optimal.final", f"must be a positive number of seconds, got {self.final!r}")
         if self.J_margin_path is not None and not (is_finite(self.J_margin_path) and self.J_margin_path >= 0):
-            raise ScenarioError("optimal.J_margin_path", f"must be a non-negative number or None, got {self.J_margin_path!r}")
+            raise ScenarioError("optimal.J_margin_path", f"must be a finite non-negative number or None, got {self.J_margin_path!r}")
         if self.pd_base_rate is not None and not (is_finite(self.pd_base_rate) and self.pd_base_rate > 0):
             raise ScenarioError("optimal.pd_base_rate",
                                 f"must be a positive number (rad/s) or None (false in a scenario file), got {self.pd_base_rate!r}")
@@ -301,7 +301,7 @@ def check_positive(options, prefix: str, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(options, name)
         if not (is_finite(value) and value > 0):
-            raise ScenarioError(f"{prefix}.{name}", f"must be a positive number, got {value!r}")
+            raise ScenarioError(f"{prefix}.{name}", f"must be a finite positive number, got {value!r}")
 
 
 def check_non_negative(options, prefix: str, names: tuple[str, ...]) -> None:
@@ -309,7 +309,7 @@ def check_non_negative(options, prefix: str, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(options, name)
         if not (is_finite(value) and value >= 0):
-            raise ScenarioError(f"{prefix}.{name}", f"must be a non-negative number, got {value!r}")
+            raise ScenarioError(f"{prefix}.{name}", f"must be a finite non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)

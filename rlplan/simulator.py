@@ -52,7 +52,7 @@ class SimulationOptions:
         for name in ("kp", "kd"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
-                raise ScenarioError(f"control.{name}", f"must be a non-negative number, got {value!r}")
+                raise ScenarioError(f"control.{name}", f"must be a finite non-negative number, got {value!r}")
         for name, low in (("substeps", 1), ("max_refinements", 0)):
             value = getattr(self, name)
             if not is_integer(value) or value < low:

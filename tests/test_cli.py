@@ -680,7 +680,7 @@ def test_small_flags_are_checked(capsys, no_work, plan_file):
     line = failure_line(run_main(capsys, "capture", "--intervals", "0", "--out", plan_file.parent / "capture"), 2)
     assert line == "rlplan: --intervals: must be an integer from 2 to 200, got 0"  # the flag, not capture.intervals
     line = failure_line(run_main(capsys, "simulate", plan_file, "--kp", "-1", "--out", plan_file.parent / "k.npz"), 2)
-    assert line == "rlplan: --kp: must be a non-negative number, got -1.0"
+    assert line == "rlplan: --kp: must be a finite non-negative number, got -1.0"
 
 
 def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
@@ -704,7 +704,7 @@ def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):
 def test_capture_refuses_a_zero_time_limit_by_its_flag_before_any_work(capsys, tmp_path, no_work):
     """Before, --max-time 0 passed (IPOPT refused it only after the minute-long build)."""
     line = failure_line(run_main(capsys, "capture", "spatial", "--max-time", "0", "--out", tmp_path / "c"), 2)
-    assert line == "rlplan: --max-time: must be a positive number, got 0.0"
+    assert line == "rlplan: --max-time: must be a finite positive number, got 0.0"
 
 
 def test_a_file_of_another_kind_is_named_as_such(capsys, tmp_path, plan_file):
