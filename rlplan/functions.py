@@ -6,7 +6,6 @@ and ``rlplan.backend`` either compiles them or evaluates them in process.
 
 from __future__ import annotations
 
-
 import casadi as ca
 
 from .cache import built_once

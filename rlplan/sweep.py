@@ -351,7 +351,7 @@ def _check_axis(axis: Axis, path: str, before: Sequence[str]) -> None:
         raise ScenarioError(f"{path}.field", f"{axis.field!r} is already swept by another axis")
     if axis.source not in SOURCES:
         raise ScenarioError(f"{path}.source", f"must be one of {', '.join(SOURCES)}, got {axis.source!r}")
-    if not isinstance(axis.values, (tuple, list)):
+    if not isinstance(axis.values, tuple):  # Axis makes a list one
         raise ScenarioError(f"{path}.{axis.source}", f"must be a non-empty list of values, got {axis.values!r}")
     _listed(list(axis.values), f"{path}.{axis.source}", None)  # values, each a number, string or boolean, none repeated
     if axis.field == CAPTURE_TIME:
