@@ -68,7 +68,7 @@ the target over the simulated rate and adds the jump rows, so its start may viol
 widely, and a small barrier there wandered (to the 60 s limit on the shipped sweep at 90 s, 0
 rad/s and at 180 s, 0.01 rad/s). Measured 2026-12-23 on the sweep's 25 optimal cases: 18 within
 every target and 6 over the PD target, against 14 and 10 with every re-solve at a small barrier
-from zero multipliers and three re-solves (README); on 2026-12-24, with the approach rows, 19
+from zero multipliers and three re-solves (docs/optimal-planner-notes.md); on 2026-12-24, with the approach rows, 19
 and 6, and none colliding.
 
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
@@ -792,7 +792,7 @@ MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 0}
 #: its start only 1e-4 into the inequalities (IPOPT: 1e-2). At the defaults the start sits
 #: deep inside the 3,048 margin rows, and the first barrier phase (0.1) took 93 of III-C's 170
 #: cold iterations. Measured 2026-12-17 on
-#: III-C and its neighbours (spin 0.01-0.04 rad/s), from C and cold, 12 solves (README): IPOPT
+#: III-C and its neighbours (spin 0.01-0.04 rad/s), from C and cold, 12 solves (docs/optimal-planner-notes.md): IPOPT
 #: time 312 s in all against 351 s, faster in 10 of 12, a lower optimum in 3 and a higher one in
 #: 1 (+4 %); III-C itself cold in 117 iterations against 170 and from C in 112 against 181, to
 #: the same optima. Not uniform: cold at 0.01 rad/s took 831 iterations against 172.
