@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 import os
 import re
 import shutil
@@ -34,7 +33,6 @@ from .functions import build_functions
 from .model import kinematics_of, structure_tag
 from .spatial_robot import SpatialStructure
 
-log = logging.getLogger("rlplan")
 
 #: bump when the generated code changes in a way the function graphs do not show
 CODEGEN_VERSION = "2"
@@ -305,7 +303,7 @@ def _install(work: Path, folder: Path) -> None:
 
 @lru_cache(maxsize=1)
 def _warn_once(message: str) -> None:
-    log.warning(message)
+    # a warning, not also a log record: the command line shows both, as the same line twice
     warnings.warn(message, BackendWarning, stacklevel=3)
 
 
@@ -346,7 +344,7 @@ def _load_compiled(structure: tuple[int, ...] | SpatialStructure, prefer: str, c
     except BuildError as exc:
         if prefer == COMPILED:
             raise
-        _warn_once(f"rlplan: using in-process CasADi instead of compiled C ({exc})".splitlines()[0])
+        _warn_once(f"using in-process CasADi instead of compiled C ({exc})".splitlines()[0])
         return Backend(structure, CASADI, build_functions(structure))
     return Backend(structure, COMPILED, functions, folder, key)
 

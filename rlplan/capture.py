@@ -804,7 +804,7 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int, out) -> int:
     the simulation and the figures to the folder ``out``; exit non-zero with the binding constraints on failure."""
     from pathlib import Path
 
-    from .results import save_arrays, save_plan
+    from .results import file_stem, save_arrays, save_plan
     from .scenario import load_spatial_scenario
     from .simulator import SimulationOptions, simulate_plan
     from .spatial_figures import spatial_figures
@@ -820,18 +820,18 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int, out) -> int:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metadata = {"scenario": scenario.name, "scenario_hash": scenario.hash, "backend": backend.kind}
-    save_plan(result.plan, out / f"{scenario.name}-capture.npz", {**metadata, "capture": {
+    save_plan(result.plan, out / f"{file_stem(scenario.name)}-capture.npz", {**metadata, "capture": {
         "energy": result.energy, "capture_error": result.capture_error, "min_clearance": result.min_clearance,
         "iterations": result.iterations, "solve_seconds": result.solve_seconds, "intervals": result.intervals,
         "stages": list(result.stages)}})
     sim = simulate_plan(backend, scenario.robot.parameters(), result.plan, SimulationOptions(law=args.law))
     arrays = {name: getattr(sim, name) for name in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
-    save_arrays(out / f"{scenario.name}-capture-sim.npz", "simulation", arrays, {**metadata, "law": sim.law, "metrics": sim.metrics.as_dict()})
+    save_arrays(out / f"{file_stem(scenario.name)}-capture-sim.npz", "simulation", arrays, {**metadata, "law": sim.law, "metrics": sim.metrics.as_dict()})
     figures = {} if args.no_figures else spatial_figures(result.plan, sim, scenario, backend, out)
     if not args.quiet:
         m = sim.metrics
         print(f"{scenario.name}: {result.describe()}")
         print(f"simulated ({sim.law}): max |omega_base| {m.max_omega_base:.3e} rad/s, momentum change "
-              f"{max(m.momentum_change):.3e}, peak torque {max(m.peak_torque):.3g} N m")
+              f"{m.momentum_change[0]:.1e} N s and {m.momentum_change[1]:.1e} N m s, peak torque {max(m.peak_torque):.3g} N m")
         print(f"wrote {out}: plan, simulation{', ' + str(len(figures)) + ' figures' if figures else ''}")
     return 0

@@ -90,16 +90,23 @@ def _structure(text: str) -> tuple[int, ...]:
     return structure
 
 
-def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> Path:
-    from .results import atomic_write_bytes
-
+def _csv_bytes(columns: dict[str, np.ndarray]) -> bytes:
+    """A CSV of ``columns`` (name: values), a zero written without its sign."""
     names = list(columns)
     text = io.StringIO()
     writer = csv.writer(text)
     writer.writerow(names)
     for row in zip(*(columns[n] for n in names)):
-        writer.writerow([f"{x:.12g}" for x in row])
-    return atomic_write_bytes(path, text.getvalue().encode())
+        writer.writerow([f"{x + 0.0:.12g}" for x in row])
+    return text.getvalue().encode()
+
+
+def _save_plan_files(out: Path, csv_path: Path, plan, metadata: dict, structure) -> tuple[Path, Path]:
+    """The plan file and its CSV, written together: both new, or both as they were."""
+    from .results import atomic_write_files, plan_bytes
+
+    atomic_write_files({out: plan_bytes(plan, metadata), csv_path: _csv_bytes(_plan_columns(plan, structure))})
+    return out, csv_path
 
 
 def _plan_columns(plan, structure) -> dict[str, np.ndarray]:
@@ -160,6 +167,7 @@ def _out_paths(args, scenario, suffix: str, source: Path | None = None, reads: t
     carries the scenario's hash unless the scenario is a shipped one as shipped (a file of the
     user's, or ``--set``), so a variant's result does not replace the case's own, whatever its
     ``name``; made from the result file ``source``, it is that file's name with ``suffix``."""
+    from .results import file_stem
     from .scenario import BUILTIN, split_reference
 
     if args.out:
@@ -172,7 +180,7 @@ def _out_paths(args, scenario, suffix: str, source: Path | None = None, reads: t
     else:
         shipped = split_reference(args.scenario)[0] in BUILTIN and not getattr(args, "set", None)
         variant = "" if shipped else f"-{scenario.hash[:8]}"
-        out = Path("results") / f"{scenario.label.replace(':', '_')}{variant}-{suffix}.npz"
+        out = Path("results") / f"{file_stem(scenario.label)}{variant}-{suffix}.npz"
     csv_path = out.with_suffix(".csv")
     if getattr(args, "scenario", None):  # the scenario file is read too
         reads = (*reads, Path(split_reference(args.scenario)[0]))
@@ -217,9 +225,9 @@ def cmd_check(args) -> int:
 
 
 def cmd_plan(args) -> int:
+    from .collision import clearances
     from .limits import plan_limit_uses
     from .planner import plan_segments
-    from .results import save_plan
 
     s = _scenario(args)
     out, csv_path = _out_paths(args, s, "plan")
@@ -228,16 +236,40 @@ def cmd_plan(args) -> int:
     try:
         plan = plan_segments(backend, s.robot.parameters(), s.q0, s.segments, s.planner, scenario_hash=s.hash,
                              progress=lambda f: progress("plan", f))
+    except PlanError as exc:  # as the plan's other stops are, under the scenario's label
+        raise _Failure(EXIT_SINGULAR, f"{s.label}: {exc}") from None
     finally:
         progress.close()
-    save_plan(plan, out, _metadata(s, backend))
-    _write_csv(csv_path, _plan_columns(plan, s.robot.structure))
-    _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {plan.S.min():.4g}, "
-                 f"backend {plan.backend}; wrote {out} and {csv_path}")
+    _save_plan_files(out, csv_path, plan, _metadata(s, backend), s.robot.structure)
+    # the stop's S is below every output point's: the lowest the plan reached
+    lowest = min(plan.S.min(), plan.stop.S) if plan.stop is not None else plan.S.min()
+    _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {lowest:.4g}, "
+                 f"{_clearance_text(clearances(plan, s, backend))}, backend {plan.backend}; wrote {out} and {csv_path}")
     _print_limits(args, s.label, plan_limit_uses(backend, s.robot, plan))
     if not plan.ok:
-        raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()} (the plan up to there is in {out})")
+        raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()}{_collapse_text(plan)} "
+                                      f"(the plan up to there is in {out})")
     return EXIT_OK
+
+
+def _collapse_text(plan) -> str:
+    """Where an arm's own Jacobian went singular before the stop: what the stop's S does not show."""
+    collapsed = plan.collapsed_arm()
+    if collapsed is None:
+        return ""
+    arm, ratio = collapsed
+    rate = np.abs(plan.qdot[-1, plan.base_dof :]).max()
+    return (f"; by then arm {arm + 1}'s S(J_g) had fallen to {ratio:.2%} of its start value (a dynamic singularity "
+            f"of that arm), with joint rates up to {rate:.3g} rad/s")
+
+
+def _clearance_text(c) -> str:
+    """"collision-free", or where the plan's links are inside the object, each other or the base."""
+    if c.collision_free:
+        return f"collision-free (min clearance {c.minimum:.3g} m)"
+    spans = "; ".join(f"{x.what} {x.start:.2f}-{x.end:.2f} s, {x.depth * 1e3:.3g} mm deep" for x in c.contacts[:3])
+    more = f"; and {len(c.contacts) - 3} more" if len(c.contacts) > 3 else ""
+    return f"COLLIDES: {spans}{more}"
 
 
 def _scenario_of_plan(path: Path):
@@ -247,6 +279,10 @@ def _scenario_of_plan(path: Path):
     meta = plan_metadata(path)
     if "scenario" not in meta:
         raise ResultFileError(f"{path}: the plan does not record its scenario")
+    if isinstance(meta["scenario"], str):  # capture's files name their spatial scenario
+        raise ResultFileError(f"{path}: a spatial capture's plan (rlplan capture, scenario {meta['scenario']!r}); simulate "
+                              "and animate read planar plans: its simulation is the -sim.npz beside it, and capture "
+                              "draws its figures")
     return build_scenario(meta["scenario"])
 
 
@@ -255,7 +291,7 @@ def cmd_simulate(args) -> int:
     from .planar import BASE_DOF
     from .pipeline import simulation_options
     from .planner import plan_segments
-    from .results import load_plan, save_arrays
+    from .results import arrays_bytes, atomic_write_files, load_plan
     from .simulator import SimulationOptions, simulate_plan
 
     source = Path(args.source)
@@ -272,6 +308,9 @@ def cmd_simulate(args) -> int:
     out, csv_path = _out_paths(args, s, "sim", source if plan is not None else None,
                                reads=(source, source.with_suffix(".csv")) if plan is not None else ())
     base = simulation_options(s)
+    if (args.law or base.law) == "none" and (args.kp is not None or args.kd is not None):
+        raise ScenarioError("--kp" if args.kp is not None else "--kd", "the law none applies no torque, so it has no gains: "
+                                                                        "give --law pd or computed_torque with them")
     try:
         options = SimulationOptions(law=args.law or base.law, kp=base.kp if args.kp is None else args.kp,
                                     kd=base.kd if args.kd is None else args.kd)
@@ -290,12 +329,12 @@ def cmd_simulate(args) -> int:
     finally:
         progress.close()
     arrays = {k: getattr(sim, k) for k in ("t", "q", "v", "tau", "x_h", "xdot_h", "h", "T", "phi_d", "error")}
-    save_arrays(out, "simulation", arrays, {**_metadata(s, backend), "law": sim.law, "metrics": sim.metrics.as_dict()})
-    _write_csv(csv_path, _sim_columns(sim))
+    header = {**_metadata(s, backend), "law": sim.law, "metrics": sim.metrics.as_dict()}
+    atomic_write_files({out: arrays_bytes("simulation", arrays, header), csv_path: _csv_bytes(_sim_columns(sim))})
     m = sim.metrics
     _print(args, f"{s.label} ({sim.law}): max |omega_base| {m.max_omega_base:.3e} rad/s, momentum change "
-                 f"{max(m.momentum_change):.3e}, end-effector error {max(m.ee_position_error):.3e} m, "
-                 f"peak torque {max(m.peak_torque):.4g} N m; wrote {out}")
+                 f"{m.momentum_change[0]:.1e} N s and {m.momentum_change[1]:.1e} N m s, end-effector error "
+                 f"{max(m.ee_position_error):.3e} m, peak torque {max(m.peak_torque):.4g} N m; wrote {out} and {csv_path}")
     _print_limits(args, f"{s.label} ({sim.law})", limit_uses(s.robot, sim.t, sim.v[:, BASE_DOF:], sim.tau))
     if not plan.ok:  # as ``rlplan plan`` says of the same plan
         raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()} (the simulation of the plan "
@@ -341,7 +380,7 @@ def cmd_reproduce(args) -> int:
     from .backend import load_backend
     from .figures import paper_figures
     from .pipeline import run_scenario, summary
-    from .results import atomic_write_bytes, json_bytes, save_plan
+    from .results import atomic_write_bytes, json_bytes
     from .scenario import load_scenario
 
     out = writable(args.out, folder=True)
@@ -359,8 +398,8 @@ def cmd_reproduce(args) -> int:
             run = run_scenario(s, backend, progress=lambda stage, f, c=case: progress(f"{c} {stage}", f))
             runs[case] = run
             rows.append(summary(run))
-            save_plan(run.plan, out / f"{case}-plan.npz", _metadata(s, backend))
-            _write_csv(out / f"{case}-plan.csv", _plan_columns(run.plan, s.robot.structure))
+            _save_plan_files(out / f"{case}-plan.npz", out / f"{case}-plan.csv", run.plan, _metadata(s, backend),
+                             s.robot.structure)
         if not args.no_figures:
             paper_figures(out / "figures", backend=backend, runs=runs, progress=lambda msg: progress("figures", 1.0))
     finally:
@@ -411,7 +450,7 @@ def cmd_codegen(args) -> int:
     from .backend import generate
     from .scenario import load_robot
 
-    structures = [_structure(args.structure)] if args.structure else [load_robot(args.scenario).structure]
+    structures = [_structure(args.structure)] if args.structure is not None else [load_robot(args.scenario).structure]
     out = writable(args.out, folder=True) if args.out else None
     for structure in structures:
         result = generate(structure, out, force=args.force)
@@ -449,8 +488,8 @@ def cmd_optimize(args) -> int:
     s = _scenario(args)
     warm = () if args.warm_start in WARM_STRATEGIES else (Path(args.warm_start), Path(args.warm_start).with_suffix(".csv"))
     out, csv_path = _out_paths(args, s, "optimal", reads=warm)
-    return optimize_cli(args, s, _backend, _metadata, _Failure, EXIT_INFEASIBLE, out,
-                        lambda plan: _write_csv(csv_path, _plan_columns(plan, s.robot.structure)))
+    return optimize_cli(args, s, _backend, _metadata, _Failure, EXIT_INFEASIBLE,
+                        lambda plan, metadata: _save_plan_files(out, csv_path, plan, metadata, s.robot.structure))
 
 
 def cmd_capture(args) -> int:
@@ -513,7 +552,8 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", parents=[common, scen], help="validate a scenario file without running it")
     p.set_defaults(run=cmd_check)
     p = sub.add_parser("plan", parents=[common, scen], help="plan a scenario; write the plan (npz + csv)")
-    p.add_argument("--out", help="plan file (.npz); default results/<case>-plan.npz")
+    p.add_argument("--out", help="plan file (.npz); default results/<name>_<case>[-<hash>]-plan.npz (the hash for a file "
+                                 "of your own or --set)")
     p.set_defaults(run=cmd_plan)
     p = sub.add_parser("simulate", parents=[common], help="simulate a plan file or a scenario under tracking control")
     p.add_argument("source", help="a plan file (.npz; its scenario is recorded in it) or a scenario (planned first)")
@@ -527,14 +567,18 @@ def parser() -> argparse.ArgumentParser:
                                             "computed_torque)")
     p.add_argument("--kd", type=float, help="derivative gain (default: the scenario's control.kd; N m s/rad for pd, 1/s for "
                                             "computed_torque)")
-    p.add_argument("--out", help="simulation file (.npz); default results/<case>-sim.npz")
+    p.add_argument("--out", help="simulation file (.npz); default results/<name>_<case>[-<hash>]-sim.npz, or beside a "
+                                 "plan file's name")
     p.set_defaults(run=cmd_simulate)
     p = sub.add_parser("optimize", parents=[common, scen], help="minimum-energy reactionless plan (IPOPT)")
-    p.add_argument("--out", help="plan file (.npz); default results/<case>-optimal.npz")
+    p.add_argument("--out", help="plan file (.npz); default results/<name>_<case>[-<hash>]-optimal.npz (the hash for a "
+                                 "file of your own or --set)")
     # every option's default is the scenario's [optimal] table's, and that table's OptimalOptions'
     p.add_argument("--intervals", type=int, default=None, help="shooting intervals (default: the scenario's, or 12)")
-    p.add_argument("--warm-start", default="C", metavar="{none,A,B,C,FILE}",
-                   help="initial guess: a paper strategy, or a neighbouring case's optimal plan file (its nodes: a few iterations)")
+    p.add_argument("--warm-start", default="auto", metavar="{auto,none,A,B,C,FILE}",
+                   help="initial guess: a paper strategy (A, B, C: for the paper's robot), none (cold), or a neighbouring "
+                        "case's optimal plan file (its nodes: a few iterations); default auto: C where the paper's "
+                        "strategies apply, else none")
     p.add_argument("--max-time", type=float, default=None, help="IPOPT wall-time limit (s; default: the scenario's, or 60)")
     p.add_argument("--mu-init", type=float, default=None,
                    help="IPOPT's first barrier parameter from a strategy or cold (default: the scenario's, or 0.1; measured before the "

@@ -80,15 +80,28 @@ def segment_box_clearance(a, b, half):
     """Signed clearance of segments ab from the box |x| <= half[0], |y| <= half[1] (box frame).
 
     Positive: the distance. Non-positive: the segment reaches into the box; the value is minus
-    the depth of its deepest point (sampled along the segment).
+    the depth of its deepest point.
     """
     corners = np.array([[half[0], half[1]], [-half[0], half[1]], [-half[0], -half[1]], [half[0], -half[1]]])
     outside = np.minimum.reduce([segment_segment_distance(a, b, np.broadcast_to(corners[i], a.shape),
                                                           np.broadcast_to(corners[(i + 1) % 4], a.shape)) for i in range(4)])
-    s = np.linspace(0, 1, 21)
-    points = a[..., None, :] + s[:, None] * (b - a)[..., None, :]
-    depth = np.minimum(half[0] - np.abs(points[..., 0]), half[1] - np.abs(points[..., 1])).max(axis=-1)
+    depth = _deepest(a, b, half)
     return np.where(depth > 0, -depth, outside)
+
+
+def _deepest(a, b, half):
+    """The largest depth min(half_x - |x|, half_y - |y|) along segments ab, exactly: the depth is
+    concave and piecewise linear along a segment, so its largest value is at an end, where x
+    or y is zero, or where the two terms are equal (|x| - |y| = half_x - half_y)."""
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kinks = [-a[..., 0] / d[..., 0], -a[..., 1] / d[..., 1]]
+        kinks += [(half[0] - half[1] - sx * a[..., 0] + sy * a[..., 1]) / (sx * d[..., 0] - sy * d[..., 1])
+                  for sx in (1.0, -1.0) for sy in (1.0, -1.0)]
+    s = np.stack([np.zeros(a.shape[:-1]), np.ones(a.shape[:-1]), *kinks], axis=-1)
+    s = np.clip(np.where(np.isfinite(s), s, 0.0), 0.0, 1.0)
+    points = a[..., None, :] + s[..., None] * d[..., None, :]
+    return np.minimum(half[0] - np.abs(points[..., 0]), half[1] - np.abs(points[..., 1])).max(axis=-1)
 
 
 def _spans(t: np.ndarray, values: np.ndarray, what: str, tolerance: float) -> list[Contact]:

@@ -83,7 +83,9 @@ def checked_parameters(structure: tuple[int, ...] | SpatialStructure, p, where: 
     if values.ndim == 2 and min(values.shape) == 1:  # a column or a row
         values = values.ravel()
     if values.shape != (expected,):
-        raise ScenarioError(where, f"must hold the robot's {expected} parameters (Robot.parameters()), got shape {np.shape(p)}")
+        raise ScenarioError(where, f"must hold the {expected} parameters of a robot with arms of {tuple(structure)} links "
+                                   f"(Robot.parameters()), got shape {np.shape(p)}: are the model functions (the "
+                                   "backend) made for this robot's structure?")
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         raise ScenarioError(where, f"entry {bad[0]} is {values[bad[0]]} (entries must be finite; Robot.parameter_names() names them)")

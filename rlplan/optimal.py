@@ -1107,11 +1107,13 @@ def warm_knots(plan: Plan, times: np.ndarray) -> np.ndarray:
 
 
 def optimize(scenario: Scenario, backend: Backend | None = None, options: OptimalOptions | None = None,
-             warm_start: Plan | OptimalResult | Optimum | None = None, warm_label: str = "none", progress=None) -> OptimalResult:
+             warm_start: Plan | OptimalResult | Optimum | str | None = None, warm_label: str = "none",
+             progress=None) -> OptimalResult:
     """Minimum-energy reactionless capture for ``scenario`` (its start, object and capture time),
     with ``options`` or, when None, the scenario's own (its ``[optimal]`` table).
 
-    ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C) to seed the solver;
+    ``warm_start``: a plan of the same scenario (e.g. strategy A, B or C; the name "A", "B" or
+    "C" plans it, "none" is a cold start) to seed the solver;
     or the OptimalResult (or its ``optimum``) of a neighbouring case (same robot shape and
     intervals, e.g. the previous case of a trade study), whose nodes start IPOPT with a small
     barrier a few iterations from this case's optimum (14 against 153-181 from strategy C, spin
@@ -1129,6 +1131,11 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
         raise ScenarioError("robot.arms", "the optimal planner ends at task level with (x, y) prescribed per arm: "
                                           "every arm needs 3 links")
     backend = backend or load_backend(structure)
+    if isinstance(warm_start, str):  # a strategy by name, as ``rlplan optimize --warm-start`` takes it
+        if warm_start not in WARM_STRATEGIES:
+            raise ScenarioError("warm_start", f"names a start as auto, none, A, B or C, got {warm_start!r}")
+        warm_label = auto_start(scenario) if warm_start == "auto" else warm_start
+        warm_start = None if warm_label == "none" else strategy_plan(warm_label, scenario, backend)
     symbolic = load_backend(structure, prefer="casadi")
     p, q0 = scenario.robot.parameters(), scenario.q0
     n = sum(structure)
@@ -1542,8 +1549,16 @@ FLAGS = {"optimal.max_time": "--max-time", "optimal.objective": "--objective", "
          "optimal.mu_init": "--mu-init"}
 
 
-#: the starts ``--warm-start`` names (anything else is an optimal plan file)
-WARM_STRATEGIES = ("none", "A", "B", "C")
+#: the starts ``--warm-start`` names (anything else is an optimal plan file); auto is C where
+#: the paper's strategies apply (``sweep.strategy_refusal``), else none
+WARM_STRATEGIES = ("auto", "none", "A", "B", "C")
+
+
+def auto_start(scenario: Scenario) -> str:
+    """The start ``auto`` means: strategy C where the paper's strategies apply, else cold."""
+    from .sweep import strategy_refusal
+
+    return "C" if strategy_refusal("C", scenario) is None else "none"
 
 
 @contextlib.contextmanager
@@ -1577,12 +1592,13 @@ def _arm_angles(values: list[str], arms: int, flag: str) -> dict[int, float]:
     return out
 
 
-def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible, out, write_csv) -> int:
-    """``rlplan optimize``: solve, verify, save the plan to ``out`` (and ``write_csv(plan)`` its
-    CSV); exit non-zero with the binding constraints on failure."""
+def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasible, save) -> int:
+    """``rlplan optimize``: solve, verify, ``save(plan, metadata)`` (the plan file and its CSV,
+    whose paths it returns); exit non-zero with the binding constraints on failure."""
     from pathlib import Path
 
-    from .results import plan_metadata, save_plan
+    from .results import plan_metadata
+    from .sweep import strategy_refusal
 
     # every option is checked before a backend is loaded or a strategy planned; a flag given
     # replaces the scenario's [optimal] value
@@ -1604,24 +1620,30 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     if not strategy:  # a neighbouring case's optimal plan file: start from its nodes, with its number of intervals
         source = Path(args.warm_start)
         if not source.is_file():
-            raise ScenarioError("--warm-start", f"must be none, A, B, C or an optimal plan file; {source} is not a file")
+            raise ScenarioError("--warm-start", f"must be auto, none, A, B, C or an optimal plan file; {source} is not a file")
         warm = Optimum.from_dict(plan_metadata(source).get("optimal", {}).get("nodes", {}), f"--warm-start {source}")
         if args.intervals is not None and args.intervals != warm.intervals:
             raise ScenarioError("--intervals", f"{source} has {warm.intervals} intervals, not {args.intervals}")
         options = replace(options, intervals=warm.intervals)
+    label = args.warm_start
+    if label == "auto":
+        label = auto_start(scenario)
+    elif strategy and label != "none":  # before the backend is made
+        refusal = strategy_refusal(label, scenario)
+        if refusal is not None:
+            raise ScenarioError("--warm-start" if refusal.field == "strategy" else refusal.field, refusal.reason)
     backend = make_backend(scenario.robot.structure, args)
     if strategy:
-        warm = None if args.warm_start == "none" else strategy_plan(args.warm_start, scenario, backend)
+        warm = None if label == "none" else strategy_plan(label, scenario, backend)
     with flags_named(given):
-        result = optimize(scenario, backend, options, warm_start=warm, warm_label=args.warm_start)
+        result = optimize(scenario, backend, options, warm_start=warm, warm_label=label)
     if not result.success:
         raise failure(exit_infeasible, f"{scenario.label}: optimisation failed: {result.describe()}")
-    save_plan(result.plan, out, {**metadata(scenario, backend), "optimal": {
+    out, csv_path = save(result.plan, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
         "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
         "options": optimal_table(options)}})
-    csv_path = write_csv(result.plan)
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out} and {csv_path}")
     return 0

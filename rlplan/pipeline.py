@@ -34,6 +34,8 @@ class CaseRun:
 
 
 def simulation_options(scenario: Scenario) -> SimulationOptions:
+    """The scenario's ``[control]`` table (tracking law and PD gains of eq 13) as the
+    simulator's options."""
     c = scenario.control
     return SimulationOptions(law=c.law, kp=c.kp, kd=c.kd)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -96,7 +96,6 @@ class Plan:
     stop: Stop | None
     backend: str
     scenario_hash: str = ""
-    clearance: "object | None" = field(default=None)
     arm_links: tuple[int, ...] = ()
     base_dof: int = 3
 
@@ -110,6 +109,18 @@ class Plan:
     @property
     def ok(self) -> bool:
         return self.status == OK
+
+    def collapsed_arm(self, fraction: float = 0.05) -> tuple[int, float] | None:
+        """The arm (index) whose dynamic singularity index S(J_g) ends below ``fraction`` of its
+        start value, the lowest such, with that ratio; None when none does. An inaccurate stop
+        with S(H~^d) healthy is usually this: one arm straightens, and its joint rates grow."""
+        if self.S_J_g_arms.size == 0 or len(self.t) < 2:
+            return None
+        start, end = np.abs(self.S_J_g_arms[0]), np.abs(self.S_J_g_arms[-1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(start > 0, end / start, np.inf)
+        arm = int(np.argmin(ratio))
+        return (arm, float(ratio[arm])) if ratio[arm] < fraction else None
 
     @property
     def phi(self) -> np.ndarray:

@@ -114,6 +114,8 @@ class PlannerOptions:
             value = getattr(self, name)
             if not (is_finite(value) and value > 0):
                 raise ScenarioError(f"planner.{name}", f"must be a positive number, got {value!r}")
+        if not self.S_relative < 1:  # a fraction of S at the start: 1 or more stops the plan at once
+            raise ScenarioError("planner.S_relative", f"must be a fraction of S at the segment start, below 1, got {self.S_relative!r}")
         if not (is_integer(self.max_refinements) and 0 <= self.max_refinements <= 30):
             raise ScenarioError("planner.max_refinements", f"must be an integer in [0, 30], got {self.max_refinements!r}")
 

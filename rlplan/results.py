@@ -14,6 +14,9 @@ import io
 import json
 import math
 import os
+import re
+import secrets
+import shutil
 import signal
 import tempfile
 import threading
@@ -73,26 +76,76 @@ def _interrupts_deferred():
         raise KeyboardInterrupt
 
 
+def _temporary(path: Path, data: bytes) -> str:
+    """``data`` in a new temporary file beside ``path``, synced to disk; its name."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, 0o644)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def _kept(path: Path) -> str:
+    """A second name for ``path``'s present content (a hard link, or a copy where the file
+    system has none), to put back should a later rename of the same set fail."""
+    keep = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.old")
+    try:
+        os.link(path, keep)
+    except OSError:
+        shutil.copy2(path, keep)
+    return keep
+
+
+def atomic_write_files(files: dict[Path, bytes]) -> tuple[Path, ...]:
+    """Write each of ``files`` ({path: data}) through a temporary file in its folder, then
+    rename them all with Ctrl-C held: the set (a plan and its CSV) is then all new or all as it
+    was, also when a rename fails (an unwritable CSV beside a plan)."""
+    paths = [Path(p) for p in files]
+    current = paths[0]
+    try:
+        with _interrupts_deferred():
+            temporary, kept, replaced = {}, {}, []
+            try:
+                for current, data in zip(paths, files.values()):
+                    current.parent.mkdir(parents=True, exist_ok=True)
+                    temporary[current] = _temporary(current, data)
+                for current in paths:
+                    if len(paths) > 1 and current.exists():
+                        kept[current] = _kept(current)
+                    os.replace(temporary[current], current)
+                    del temporary[current]
+                    replaced.append(current)
+            except BaseException:
+                for path in reversed(replaced):  # back to the set as it was
+                    if path in kept:
+                        os.replace(kept.pop(path), path)
+                    else:
+                        path.unlink(missing_ok=True)
+                raise
+            finally:
+                for name in (*temporary.values(), *kept.values()):
+                    Path(name).unlink(missing_ok=True)
+    except OSError as exc:  # the user's path, not the temporary file's, is what the message must name
+        raise type(exc)(exc.errno, exc.strerror, str(current)) from None
+    return tuple(paths)
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with _interrupts_deferred():
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            try:
-                with os.fdopen(fd, "wb") as handle:
-                    handle.write(data)
-                    handle.flush()
-                    os.fsync(handle.fileno())
-                os.chmod(tmp, 0o644)
-                os.replace(tmp, path)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
-    except OSError as exc:  # the user's path, not the temporary file's, is what the message must name
-        raise type(exc)(exc.errno, exc.strerror, str(path)) from None
-    return path
+    return atomic_write_files({Path(path): data})[0]
+
+
+def file_stem(label: str) -> str:
+    """A scenario's label (name and case) as a file name: every character but letters, digits,
+    "-" and "." as "_", so that a name of "../x" or "a/b" stays in the folder it is written to."""
+    stem = re.sub(r"[^A-Za-z0-9.\-]", "_", label)
+    return "_" + stem if stem.startswith(".") else stem
 
 
 def _digest(array: np.ndarray) -> str:
@@ -110,13 +163,18 @@ def _header_digest(header: dict) -> str:
 
 
 def save_arrays(path: Path, kind: str, arrays: dict[str, np.ndarray], header: dict) -> Path:
-    """An npz of ``arrays`` with a ``header`` (JSON) that checksums them and itself."""
+    """Write an npz of ``arrays`` with a ``header`` (JSON) that checksums them and itself."""
+    return atomic_write_bytes(path, arrays_bytes(kind, arrays, header))
+
+
+def arrays_bytes(kind: str, arrays: dict[str, np.ndarray], header: dict) -> bytes:
+    """The npz file ``save_arrays`` writes, as bytes (to write it with another file at once)."""
     header = {**header, "format": FORMAT, "kind": kind, "arrays": {k: _digest(np.asarray(v)) for k, v in arrays.items()}}
     header = json.loads(json.dumps(header, default=str))  # the values as they will be read back
     header[HEADER_DIGEST] = _header_digest(header)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
-    return atomic_write_bytes(path, buffer.getvalue())
+    return buffer.getvalue()
 
 
 def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
@@ -165,6 +223,14 @@ def load_arrays(path: Path, kind: str) -> tuple[dict[str, np.ndarray], dict]:
 
 
 def save_plan(plan: Plan, path: Path, metadata: dict | None = None) -> Path:
+    """Write ``plan`` to ``path`` (.npz) with ``metadata`` in its header: the CLI's plan files
+    carry the scenario there (``{"scenario": scenario.resolved}``), which ``rlplan simulate``
+    and ``animate`` read; ``load_plan`` reads the plan back."""
+    return atomic_write_bytes(path, plan_bytes(plan, metadata))
+
+
+def plan_bytes(plan: Plan, metadata: dict | None = None) -> bytes:
+    """The plan file ``save_plan`` writes, as bytes."""
     arrays = {name: getattr(plan, name) for name in PLAN_ARRAYS}
     if plan.stop is not None:
         arrays["stop_q"] = plan.stop.q
@@ -178,10 +244,12 @@ def save_plan(plan: Plan, path: Path, metadata: dict | None = None) -> Path:
         "stop": None if plan.stop is None else {k: v for k, v in asdict(plan.stop).items() if k != "q"},
         "metadata": metadata or {},
     }
-    return save_arrays(path, "plan", arrays, header)
+    return arrays_bytes("plan", arrays, header)
 
 
 def load_plan(path: Path) -> Plan:
+    """The plan in a plan file (``save_plan``'s, or the CLI's), its checksums verified; its
+    metadata is ``plan_metadata(path)``."""
     arrays, header = load_arrays(path, "plan")
     try:
         segments = tuple(SegmentRecord(s["level"], tuple(s["independent"]), s["t0"], s["t1"]) for s in header["segments"])

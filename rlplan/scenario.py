@@ -609,8 +609,16 @@ def apply_override(document: dict, assignment: str) -> dict:
         node = node[here] if isinstance(here, int) else node.setdefault(here, [] if isinstance(nxt, int) else {})
         walked += f"[{here}]" if isinstance(here, int) else f"{'.' if walked else ''}{here}"
     step_into(node, parts[-1])
+    if isinstance(node, dict) and isinstance(parts[-1], str):
+        # an angle's other form (rad or _deg) goes: the override replaces the value, in either form
+        node.pop(parts[-1].removesuffix("_deg") if parts[-1].endswith("_deg") else f"{parts[-1]}_deg", None)
     node[parts[-1]] = value
     return out
+
+
+def _assignments(overrides) -> tuple[str, ...]:
+    """The overrides as a tuple; one given as a string is one override (not one per character)."""
+    return (overrides,) if isinstance(overrides, str) else tuple(overrides)
 
 
 def _kind(value) -> str:
@@ -759,7 +767,7 @@ def load_scenario(reference: str | Path, case: str | None = None, overrides: tup
         raise ScenarioError("robot.kind", SPATIAL_NOT_PLANNED)
     resolved = resolve_document(document, case or ref_case)
     resolved.setdefault("name", label)
-    for assignment in overrides:
+    for assignment in _assignments(overrides):
         resolved = apply_override(resolved, assignment)
     return build_scenario(resolved)
 
@@ -861,11 +869,13 @@ def load_spatial_scenario(reference: str | Path, overrides: tuple[str, ...] = ()
     document, label = read_document(source, SPATIAL_BUILTIN)
     resolved = dict(document)
     resolved.setdefault("name", label)
-    for assignment in overrides:
+    for assignment in _assignments(overrides):
         resolved = apply_override(resolved, assignment)
+    # the kind first: a planar file's own keys would otherwise be named as unknown
+    if _robot_kind(resolved.get("robot")) != "spatial":
+        raise ScenarioError("robot.kind", 'a spatial scenario needs kind = "spatial"; this robot is planar '
+                                          "(plan, simulate and optimize read planar scenarios)")
     t = _check_keys(resolved, "", SPATIAL_TOP_KEYS, {"robot", "object", "start", "capture_time"})
-    if _robot_kind(t["robot"]) != "spatial":
-        raise ScenarioError("robot.kind", 'a spatial scenario needs kind = "spatial"')
     folder = Path(str(resources.files("rlplan.data"))) if source in SPATIAL_BUILTIN else Path(source).parent
     robot = _robot(t["robot"], folder=folder)
     capture_time = _number(t["capture_time"], "capture_time")

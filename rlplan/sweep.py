@@ -76,8 +76,8 @@ from .backend import Backend, load_backend
 from .errors import ResultFileError, RlplanError, ScenarioError
 from .plan import Plan
 from .results import _interrupts_deferred, atomic_write_bytes
-from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_scenario, read_document,
-                       resolve_document, scenario_hash, split_reference, toml_literal)
+from .scenario import (BUILTIN, Scenario, _check_keys, _number, _string, build_scenario, load_robot, load_scenario,
+                       read_document, resolve_document, scenario_hash, split_reference, toml_literal)
 from .solver import DERIVATIVE_THREADS, derivative_threads
 
 #: part of every case key: a change in what a case computes must change this, so that old
@@ -455,11 +455,30 @@ def case_scenario(reference: str, assignments: Iterable[tuple[str, object]]) -> 
     return scenario if capture is None else build_scenario(rescaled(scenario.resolved, capture))
 
 
+def strategy_refusal(name: str, scenario: Scenario) -> ScenarioError | None:
+    """Why the paper's strategy ``name`` cannot be planned on ``scenario``, or None: the
+    strategies are the paper's segments (IV-A, B, C), made for its two arms of three links and
+    an object to capture."""
+    if name not in STRATEGY_CASES:
+        return ScenarioError("strategy", f"must be A, B or C (the paper's IV-A, IV-B, IV-C), got {name!r}")
+    paper = load_robot("paper").structure
+    if scenario.robot.structure != paper:
+        return ScenarioError("strategy", f"{name} is the paper's {STRATEGY_CASES[name]} plan, made for its {len(paper)} arms "
+                                         f"of {paper[0]} links; this robot's arms have {scenario.robot.structure} links: "
+                                         "start cold, or from a plan of its own")
+    if scenario.object is None:
+        return ScenarioError("object", f"strategy {name} captures an object: the scenario has none")
+    return None
+
+
 def strategy_scenario(name: str, scenario: Scenario, capture: float | None = None) -> Scenario:
     """Strategy A, B or C's segments on ``scenario``'s robot, start, object, planner and control.
 
     The segments are parsed again with this scenario's object, not kept from the paper case
     (parsed with its 0.02 rad/s): a spin-rate axis moves the strategies' grapple velocities too."""
+    refusal = strategy_refusal(name, scenario)
+    if refusal is not None:
+        raise refusal
     document, label = read_document("paper")
     resolved = resolve_document(document, STRATEGY_CASES[name])
     resolved.setdefault("name", label)

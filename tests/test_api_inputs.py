@@ -29,7 +29,8 @@ def iii_b(paper_backend):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda p: p[:-1], r"p: must hold the robot's 32 parameters \(Robot.parameters\(\)\), got shape \(31,\)"),
+    (lambda p: p[:-1], r"p: must hold the 32 parameters of a robot with arms of \(3, 3\) links \(Robot.parameters\(\)\), "
+                       r"got shape \(31,\): are the model functions \(the backend\) made for this robot's structure\?"),
     (lambda p: np.where(np.arange(len(p)) == 5, np.nan, p), r"p: entry 5 is nan"),
     (lambda p: np.where(np.arange(len(p)) == 0, np.inf, p), r"p: entry 0 is inf"),
     (lambda p: "masses", r"p: must be 32 numbers"),
@@ -177,3 +178,25 @@ def test_the_optimal_planner_and_the_sweeps_are_reached_from_the_package():
     assert rlplan.run_sweep is rlplan.sweep.run_sweep and "optimize" in rlplan.__all__
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         rlplan.nothing  # noqa: B018
+
+
+def test_an_override_replaces_an_angle_in_either_form_and_may_be_one_string():
+    """``--set object.spin_rate_deg=1`` on a file that gives ``spin_rate`` replaces it (a file
+    giving both is refused, tests/test_scenario_fuzz.py); ``overrides`` as one string is one
+    override."""
+    deg = load_scenario("paper:III-C", overrides=("object.spin_rate_deg=1.0",))
+    assert deg.object.spin_rate == pytest.approx(math.radians(1.0), rel=1e-15)
+    back = load_scenario("paper:III-C", overrides=("object.spin_rate_deg=1.0", "object.spin_rate=0.03"))
+    assert back.object.spin_rate == 0.03
+    assert load_scenario("paper:III-C", overrides="object.spin_rate=0.03").object.spin_rate == 0.03
+    mounted = load_scenario("paper:III-B", overrides=("robot.arms[0].mount_angle=1.5",))
+    assert mounted.robot.arms[0].mount_angle == 1.5
+
+
+@pytest.mark.parametrize("fraction", [1.0, 2.0])
+def test_a_relative_threshold_of_one_or_more_is_refused(fraction):
+    """``S_relative`` is a fraction of S at the segment start: 1 or more would stop every plan
+    at its first point as "singular"."""
+    with pytest.raises(ScenarioError) as info:
+        PlannerOptions(S_relative=fraction)
+    assert info.value.field == "planner.S_relative" and "below 1" in info.value.reason

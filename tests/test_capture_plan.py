@@ -96,8 +96,8 @@ def test_the_status_says_when_the_energy_stage_failed_and_the_smooth_optimum_sta
 def test_the_nlp_torques_agree_with_the_inverse_dynamics_of_the_verified_plan(result):
     """The NLP's ∫ τᵀτ dt (3 Gauss-Legendre points on each of 8 intervals, τ from the path's own
     phi_ddot) against the trapezoid of the exact inverse dynamics on the verified plan's 10 ms
-    grid, whose last two nodes the closing Gauss-Newton moved: 5 % apart (measured 0.0394
-    against 0.0414)."""
+    grid, whose last two nodes the closing Gauss-Newton moved: measured 0.0394 against 0.0414,
+    5 % apart; the test allows 10 %."""
     assert abs(result.energy - result.stages[-1]["energy"]) <= 0.1 * result.energy
 
 

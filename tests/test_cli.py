@@ -3,6 +3,7 @@ subcommand, its exit code, its one-line failure messages, and where it writes.""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -18,6 +19,7 @@ import pytest
 
 from rlplan import __version__
 from rlplan.cli import main
+from rlplan.errors import ScenarioError
 from rlplan.results import load_arrays, load_plan, plan_metadata
 from rlplan.scenario import load_scenario, optimal_options
 
@@ -294,6 +296,113 @@ def test_plan_at_the_singularity_exits_3_naming_the_time(env, work):
     plan = load_plan(out)
     assert plan.status == "singular" and plan.t[-1] == pytest.approx(62.1, abs=0.2)
     assert plan.t[-1] < plan.stop.time == pytest.approx(62.1, abs=0.2)
+
+
+def test_plan_says_where_its_links_collide(capsys, tmp_path, monkeypatch, cache_dir):
+    """The paper's IV-A: arm 1 passes through the object (its fig 9), and ``plan`` says so, with
+    the link and the span; IV-B's via points keep it clear (the paper's fig 12)."""
+    monkeypatch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+    result = run_main(capsys, "plan", "paper:IV-A", "--out", str(tmp_path / "a.npz"))
+    assert_ok(result)
+    span = re.search(r"COLLIDES: arm1 link 3 / object (\d+\.\d+)-(\d+\.\d+) s, (\d+\.?\d*) mm deep", result.stdout)
+    assert span, result.stdout
+    # the link is inside the disk from about 71 s to the capture at 100 s (README), by 68 mm
+    assert float(span[1]) == pytest.approx(71.0, abs=0.5) and float(span[2]) == pytest.approx(100.5, abs=0.5)
+    assert 50 < float(span[3]) < 90
+    result = run_main(capsys, "plan", "paper:IV-B", "--out", str(tmp_path / "b.npz"))
+    assert_ok(result)
+    assert "collision-free (min clearance" in result.stdout and "COLLIDES" not in result.stdout
+
+
+#: a three-arm servicer (a user's file): the paper's strategies do not apply to it
+LONG_ARM = """links = [
+  { length = 0.8, mass = 8.0, inertia = 0.5, com = 0.4 },
+  { length = 0.8, mass = 8.0, inertia = 0.5, com = 0.4 },
+  { length = 0.6, mass = 5.0, inertia = 0.2, com = 0.3 },
+]"""
+THREE_ARMS = """\
+name = "tri"
+description = "three-arm planar servicer"
+
+[robot.base]
+mass = 300.0
+inertia = 50.0
+size = [1.0, 1.0]
+
+[[robot.arms]]
+name = "a1"
+mount = [0.0, 0.5]
+mount_angle_deg = 90.0
+{LONG_ARM}
+
+[[robot.arms]]
+name = "a2"
+mount = [0.0, -0.5]
+mount_angle_deg = -90.0
+{LONG_ARM}
+
+[[robot.arms]]
+name = "a3"
+mount = [0.5, 0.0]
+mount_angle_deg = 0.0
+links = [
+  { length = 0.6, mass = 8.0, inertia = 0.5, com = 0.3 },
+  { length = 0.6, mass = 8.0, inertia = 0.5, com = 0.3 },
+  { length = 0.3, mass = 3.0, inertia = 0.1, com = 0.15 },
+]
+
+[start]
+base = [0.0, 0.0, 0.0]
+ee = [
+  { x = 0.9, y = 1.2, theta = 0.0, branch = "negative" },
+  { x = 0.9, y = -1.2, theta = 0.0, branch = "positive" },
+  { x = 1.1, y = 0.0, theta = 0.0, branch = "positive" },
+]
+
+[object]
+center = [2.0, 0.0]
+radius = 0.4
+spin_rate = 0.01
+grapple = [[2.0, 0.4], [2.0, -0.4], [1.6, 0.0]]
+
+[planner]
+dt = 0.01
+
+[control]
+law = "pd"
+kp = 49.0
+kd = 16.0
+
+[[segments]]
+level = "task"
+duration = 100.0
+independent = ["ee1.x", "ee1.y", "ee2.x", "ee2.y", "ee3.x", "ee3.y"]
+capture = true
+""".replace("{LONG_ARM}", LONG_ARM)
+
+
+def test_the_paper_s_strategies_are_refused_on_another_robot_by_name(capsys, tmp_path, no_work):
+    """Strategies A, B, C are the paper's segments for its two 3-link arms: on three arms the
+    default start is cold (auto), and asking for C names the flag and the robot's arms, before
+    any model is built."""
+    from rlplan.optimal import auto_start, strategy_plan
+    from rlplan.sweep import strategy_refusal
+
+    path = tmp_path / "tri.toml"
+    path.write_text(THREE_ARMS, encoding="utf-8")
+    tri, paper = load_scenario(path), load_scenario("paper:III-C")
+    assert auto_start(tri) == "none" and auto_start(paper) == "C"
+    assert strategy_refusal("C", paper) is None
+    line = failure_line(run_main(capsys, "optimize", str(path), "--warm-start", "C"), 2)
+    assert line.startswith("rlplan: --warm-start: ") and "(3, 3, 3)" in line and "cold" in line, line
+    with pytest.raises(ScenarioError) as info:
+        strategy_plan("D", paper, None)
+    assert info.value.field == "strategy" and "A, B or C" in info.value.reason
+    with pytest.raises(ScenarioError) as info:
+        strategy_plan("B", tri, None)
+    assert info.value.field == "strategy" and "IV-B" in info.value.reason
+    at_rest = load_scenario("paper:III-C")
+    assert strategy_refusal("A", dataclasses.replace(at_rest, object=None)).field == "object"
 
 
 def test_set_makes_the_singular_case_plannable(env, work):
@@ -624,6 +733,19 @@ def test_a_variant_s_default_name_carries_its_hash_so_the_case_s_own_result_stay
     assert not (tmp_path / "results" / "paper_III-B-sim.npz").exists()
 
 
+def test_a_name_with_path_parts_stays_a_file_name_in_results(capsys, tmp_path, monkeypatch, cache_dir):
+    """A scenario's ``name`` and ``case`` make the default file name; "/" and ".." in them stay in
+    the name: nothing is written outside results/."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RLPLAN_CACHE_DIR", str(cache_dir))
+    (tmp_path / "inner").mkdir()
+    monkeypatch.chdir(tmp_path / "inner")
+    assert_ok(run_main(capsys, "plan", "paper:III-B", "--set", "name=../../evil", "--set", "case=../x",
+                       "--set", "segments[0].duration=1.0", "--quiet"))
+    written = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
+    assert len(written) == 2 and all(name.startswith("inner/results/_.._.._evil_.._x-") for name in written), written
+
+
 def test_a_copy_of_a_shipped_file_does_not_replace_the_shipped_case_s_result(capsys, tmp_path, monkeypatch, cache_dir):
     """A user's edited copy of the paper's file keeps its ``name`` (paper), so its cases have the
     shipped cases' labels: its default name carries its hash, and the shipped case's file stays."""
@@ -654,6 +776,17 @@ def test_a_result_is_not_written_over_the_file_it_is_made_from(capsys, plan_file
     assert line.startswith(f"rlplan: --out: {scenario} is {scenario}, which this command reads") and scenario.read_text() == PAPER_TEXT
 
 
+def test_a_capture_s_plan_file_is_named_as_such_by_simulate_and_animate(capsys, tmp_path, plan_file, no_work):
+    """``rlplan capture`` records its spatial scenario by name: simulate and animate say what
+    the file is instead of failing on the name as a table."""
+    from rlplan.results import save_plan
+
+    captured = save_plan(load_plan(plan_file), tmp_path / "spatial-capture.npz", {"scenario": "spatial"})
+    for command in (("simulate", captured), ("animate", captured, "--out", tmp_path / "a.gif")):
+        line = failure_line(run_main(capsys, *command), 2)
+        assert "a spatial capture's plan" in line and "'spatial'" in line and str(captured) in line, line
+
+
 def test_simulate_refuses_scenario_flags_with_a_plan_file(capsys, plan_file, no_work):
     for flag, value in (("--set", "control.kp=100"), ("--case", "III-C")):
         line = failure_line(run_main(capsys, "simulate", plan_file, flag, value, "--out", plan_file.parent / "x.npz"), 2)
@@ -681,6 +814,10 @@ def test_small_flags_are_checked(capsys, no_work, plan_file):
     assert line == "rlplan: --intervals: must be an integer from 2 to 200, got 0"  # the flag, not capture.intervals
     line = failure_line(run_main(capsys, "simulate", plan_file, "--kp", "-1", "--out", plan_file.parent / "k.npz"), 2)
     assert line == "rlplan: --kp: must be a finite non-negative number, got -1.0"
+    line = failure_line(run_main(capsys, "simulate", plan_file, "--law", "none", "--kd", "3", "--out", plan_file.parent / "k.npz"), 2)
+    assert line.startswith("rlplan: --kd: the law none applies no torque, so it has no gains")
+    line = failure_line(run_main(capsys, "codegen", "--structure", ""), 2)
+    assert line.startswith("rlplan: --structure: must be links per arm like 3,3")
 
 
 def test_a_warning_is_one_line_naming_rlplan(capsys, monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -95,8 +96,9 @@ def test_IV_C_reproduces_table_III(plans):
     assert plan.ok and [r.level for r in plan.segments] == ["task", "joint", "task"]
     at40 = np.flatnonzero(plan.t == 40.0)
     at80 = np.flatnonzero(plan.t == 80.0)
-    np.testing.assert_allclose(plan.q[at40[0], 4:], [-0.5331, -1.7383, -2.7462, 1.7248, 0.6594], atol=1e-3)
-    np.testing.assert_allclose(plan.x_h[at80[0]][[0, 1, 3, 4]], [1.5761, 1.9794, 1.4942, -0.0035], atol=1e-3)
+    # the README's agreement: the angles to 2.5e-4 rad, the positions to 4e-4 m (Table III gives 4 decimals)
+    np.testing.assert_allclose(plan.q[at40[0], 4:], [-0.5331, -1.7383, -2.7462, 1.7248, 0.6594], atol=3e-4)
+    np.testing.assert_allclose(plan.x_h[at80[0]][[0, 1, 3, 4]], [1.5761, 1.9794, 1.4942, -0.0035], atol=5e-4)
     # stage 2 moves phi2 across 0 at joint level with phi3..phi6 held
     np.testing.assert_allclose(plan.q[at80[0], 5:], plan.q[at40[-1], 5:], atol=1e-9)
     assert plan.q[at80[0], 4] == pytest.approx(0.5331, abs=1e-9)
@@ -176,3 +178,16 @@ def test_random_robots_plans_are_reactionless_and_meet_their_boundary_conditions
         assert final_rate[names.index(c)] == pytest.approx(end_velocity[c], abs=1e-8)
 
 
+
+
+def test_an_arm_whose_jacobian_collapses_by_the_end_is_named(plans):
+    """``Plan.collapsed_arm``: the arm whose S(J_g) ends below 5 % of its start, which ``rlplan
+    plan`` names beside an inaccurate stop (S(H~^d) stays healthy when one arm straightens)."""
+    _, plan = plans["III-B"]
+    assert plan.collapsed_arm() is None
+    S = np.array(plan.S_J_g_arms)
+    S[-1, 1] = 0.01 * S[0, 1]
+    collapsed = dataclasses.replace(plan, S_J_g_arms=S)
+    arm, ratio = collapsed.collapsed_arm()
+    assert arm == 1 and ratio == pytest.approx(0.01)
+    assert collapsed.collapsed_arm(fraction=0.005) is None

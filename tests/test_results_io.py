@@ -16,7 +16,7 @@ import pytest
 from rlplan.errors import ResultFileError
 from rlplan.plan import Plan
 from rlplan.planner import plan_segments
-from rlplan.results import FORMAT, HEADER_DIGEST, PLAN_ARRAYS, load_arrays, load_plan, plan_metadata, save_arrays, save_plan
+from rlplan.results import FORMAT, HEADER_DIGEST, PLAN_ARRAYS, atomic_write_files, load_arrays, load_plan, plan_metadata, save_arrays, save_plan
 from rlplan.scenario import build_scenario, load_scenario, resolve_document, read_document
 
 
@@ -376,6 +376,46 @@ def test_an_interrupted_flush_leaves_the_earlier_file_intact(short_plan, singula
     monkeypatch.undo()
     assert listing(tmp_path) == before
     assert_same_plan(load_plan(path), short_plan)
+
+
+@pytest.mark.parametrize("interruption", [KeyboardInterrupt, OSError])
+@pytest.mark.parametrize("existing", [True, False])
+def test_a_set_of_files_is_written_all_or_none(tmp_path, monkeypatch, interruption, existing):
+    """A plan and its CSV: a failure at the second rename puts the first file back (or removes
+    it, when it is new), so the set is never half new."""
+    plan, table = tmp_path / "plan.npz", tmp_path / "plan.csv"
+    if existing:
+        atomic_write_files({plan: b"old plan", table: b"old table"})
+    before = listing(tmp_path)
+    renames = []
+    replace = os.replace
+
+    def second_fails(src, dst):
+        renames.append((src, dst))
+        if Path(dst) == table:
+            raise interruption("interrupted at the second rename")
+        return replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", second_fails)
+    with pytest.raises(interruption) as info:
+        atomic_write_files({plan: b"new plan", table: b"new table"})
+    monkeypatch.undo()
+    assert [Path(dst) for _, dst in renames[:2]] == [plan, table]  # the first rename happened
+    assert listing(tmp_path) == before
+    if interruption is OSError:  # the message names the user's file, not a temporary one
+        assert info.value.filename == str(table)
+
+
+def test_a_directory_in_the_way_of_the_csv_keeps_the_plan(tmp_path):
+    """The real failure, unpatched: the CSV's name is taken by a folder, so its rename fails
+    after the plan's, and the plan file is put back as it was."""
+    plan, table = tmp_path / "plan.npz", tmp_path / "plan.csv"
+    plan.write_bytes(b"old plan")
+    table.mkdir()
+    with pytest.raises(OSError):
+        atomic_write_files({plan: b"new plan", table: b"new table"})
+    assert plan.read_bytes() == b"old plan"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.csv", "plan.npz"]
 
 
 def test_json_for_other_programs_is_strict():

@@ -42,11 +42,15 @@ def test_the_III_B_plan_under_pd_control_is_reactionless_and_reaches_the_targets
     p = paper.robot.parameters()
     pd = simulate_plan(paper_backend, p, III_B, SimulationOptions(law="pd", kp=49.0, kd=16.0))
     assert pd.metrics.max_omega_base < 1e-5  # the paper: O(1e-6)
+    # the README's 5.1e-6 (measured 5.05e-6), of the parts tested on their own (the dynamics
+    # against Pinocchio, eq 13, the integrator, the metrics: test_oracles.py); other gains move
+    # it well outside: kp 25 gives 9.7e-6, kd 0 7.2e-6
+    assert pd.metrics.max_omega_base == pytest.approx(5.05e-6, rel=0.02)
     assert max(pd.metrics.ee_position_error) < 1e-3 and max(pd.metrics.ee_velocity_error) < 1e-3
     np.testing.assert_allclose(pd.x_h[-1][[0, 1, 3, 4]], [2.0, 1.5, 2.0, 0.5], atol=1e-3)
     assert pd.metrics.momentum_change[1] < 1e-10  # the paper's ReDySim: O(1e-7)
     ct = simulate_plan(paper_backend, p, III_B, SimulationOptions(law="computed_torque", kp=49.0, kd=16.0))
-    assert ct.metrics.max_omega_base * 10 <= pd.metrics.max_omega_base
+    assert ct.metrics.max_omega_base < 1e-12  # rounding: measured 1.8e-13 (README)
     assert max(ct.metrics.ee_position_error) < 1e-8
 
 

@@ -147,7 +147,7 @@ def test_a_strategy_the_scenario_cannot_take_is_refused(tmp_path):
                                      '[[sweep.axes]]\nfield = "planner.dt"\nvalues = [0.01, 0.02]\n')
     with pytest.raises(ScenarioError) as info:
         load_sweep(tmp_path / "s.toml")
-    assert info.value.field == "sweep.strategies[1]" and "capture needs an [object] table" in info.value.reason
+    assert info.value.field == "sweep.strategies[1]" and "strategy A captures an object: the scenario has none" in info.value.reason
     # the base, relative to the sweep file, is found next to it whatever the working folder
     assert load_sweep(tmp_path / "s.toml", strategies=["baseline"]).reference == str(scenario)
 
