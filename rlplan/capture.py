@@ -352,7 +352,7 @@ class CaptureResult:
         if self.success or self.plan is not None:
             errors = ", ".join(f"{name} {value:.1e}" for name, value in self.capture_error.items())
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in {self.solve_seconds:.1f} s "
-                    f"({self.intervals} intervals), min S {self.min_S:.3g}, clearance {formatted(self.min_clearance, '{:.3f}')} m; "
+                    f"({self.intervals} intervals), min S {self.min_S:.3g} of its start value, clearance {formatted(self.min_clearance, '{:.3f}')} m; "
                     f"capture errors {errors}")
         worst = "; ".join(f"{name} by {worst:.3g} at {where}" for name, worst, where in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"

@@ -243,8 +243,9 @@ def cmd_plan(args) -> int:
     _save_plan_files(out, csv_path, plan, _metadata(s, backend), s.robot.structure)
     # the stop's S is below every output point's: the lowest the plan reached
     lowest = min(plan.S.min(), plan.stop.S) if plan.stop is not None else plan.S.min()
+    contact = clearances(plan, s, backend).describe().replace("collides", "COLLIDES", 1)
     _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {lowest:.4g}, "
-                 f"{_clearance_text(clearances(plan, s, backend))}, backend {plan.backend}; wrote {out} and {csv_path}")
+                 f"{contact}, backend {plan.backend}; wrote {out} and {csv_path}")
     _print_limits(args, s.label, plan_limit_uses(backend, s.robot, plan))
     if not plan.ok:
         raise _Failure(EXIT_SINGULAR, f"{s.label}: the plan stopped: {plan.stop.describe()}{_collapse_text(plan)} "
@@ -261,15 +262,6 @@ def _collapse_text(plan) -> str:
     rate = np.abs(plan.qdot[-1, plan.base_dof :]).max()
     return (f"; by then arm {arm + 1}'s S(J_g) had fallen to {ratio:.2%} of its start value (a dynamic singularity "
             f"of that arm), with joint rates up to {rate:.3g} rad/s")
-
-
-def _clearance_text(c) -> str:
-    """"collision-free", or where the plan's links are inside the object, each other or the base."""
-    if c.collision_free:
-        return f"collision-free (min clearance {c.minimum:.3g} m)"
-    spans = "; ".join(f"{x.what} {x.start:.2f}-{x.end:.2f} s, {x.depth * 1e3:.3g} mm deep" for x in c.contacts[:3])
-    more = f"; and {len(c.contacts) - 3} more" if len(c.contacts) > 3 else ""
-    return f"COLLIDES: {spans}{more}"
 
 
 def _scenario_of_plan(path: Path):
@@ -524,7 +516,7 @@ def cmd_sweep(args) -> int:
     figure = envelope_figure(run.rows, out / "envelope.png", *axes) if axes else None
     shared = f", {run.shared} the same plan as another case's (their strategy does not read the swept option)" if run.shared else ""
     _print(args, f"{len(run.rows)} cases: {run.computed} computed, {run.reused} already in {run.results}{shared}")
-    _print(args, "\n".join(strategy_summary(run.rows, sweep.strategies)))
+    _print(args, "\n".join(strategy_summary(run.rows, run.strategies)))
     _print(args, f"table: {run.table}\nfigure: {figure or 'none (the figure shows one or two axes)'}")
     return EXIT_OK
 

@@ -49,6 +49,15 @@ class Clearances:
     def collision_free(self) -> bool:
         return not self.contacts
 
+    def describe(self, shown: int = 3) -> str:
+        """"collision-free (min clearance ... m)", or the first ``shown`` contacts: what, when
+        and how deep."""
+        if self.collision_free:
+            return f"collision-free (min clearance {self.minimum:.3g} m)"
+        spans = "; ".join(f"{x.what} {x.start:.2f}-{x.end:.2f} s, {x.depth * 1e3:.3g} mm deep" for x in self.contacts[:shown])
+        more = f"; and {len(self.contacts) - shown} more" if len(self.contacts) > shown else ""
+        return f"collides: {spans}{more}"
+
 
 def point_segment_distance(p, a, b):
     """Distance from points p to segments ab; all (..., 2)."""

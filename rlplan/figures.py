@@ -102,7 +102,7 @@ def _draw_object(ax, scenario: Scenario) -> None:
     ax.add_patch(Circle(obj.center, obj.radius, facecolor="0.85", edgecolor="0.3", zorder=0, gid="object",
                         label="object"))
     g = np.asarray(obj.grapple, dtype=float)
-    ax.plot(g[:, 0], g[:, 1], "kx", markersize=8, mew=2, zorder=5, gid="grapple", label="grapple points")
+    ax.plot(g[:, 0], g[:, 1], "kx", markersize=8, mew=2, zorder=5, gid="grapple", label="grapple points (at capture)")
 
 
 # ---------------------------------------------------------------- plot functions
@@ -408,6 +408,10 @@ def animate_plan(plan: Plan, scenario: Scenario, backend: Backend, path: str | P
                  for a in range(n_arms)]
     trails = [ax.plot([], [], color=ARM_COLORS[a % len(ARM_COLORS)], linewidth=1.5)[0] for a in range(n_arms)]
     clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top")
+    # the grapple points move with the spinning object, to where the x marks them at capture
+    moving = (scenario.object.grapple_positions(plan.t[rows], scenario.duration) if scenario.object is not None
+              else np.zeros((len(rows), 0, 2)))
+    grapples = ax.plot([], [], "o", color="k", markersize=5, zorder=6, gid="grapple-now")[0]
 
     def update(frame: int):
         row = rows[frame]
@@ -417,7 +421,8 @@ def animate_plan(plan: Plan, scenario: Scenario, backend: Backend, path: str | P
             arm_lines[a].set_data(xy[0], xy[1])
             trails[a].set_data(plan.x_h[: row + 1, 3 * a], plan.x_h[: row + 1, 3 * a + 1])
         clock.set_text(f"t = {plan.t[row]:6.1f} s")
-        return [base, clock, *arm_lines, *trails]
+        grapples.set_data(moving[frame, :, 0], moving[frame, :, 1])
+        return [base, clock, grapples, *arm_lines, *trails]
 
     movie = animation.FuncAnimation(fig, update, frames=len(rows), interval=1000 / fps, blit=False, repeat=False)
     temp = _temporary_name(out)

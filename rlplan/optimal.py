@@ -1270,7 +1270,7 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     plan, c = chosen.plan, chosen.clearances
     ok = plan.ok and c.collision_free and chosen.within_limits
     why = ("" if ok else f", but the re-planned path is {plan.status}" if not plan.ok
-           else ", but the re-planned path collides" if not c.collision_free
+           else f", but the re-planned path {c.describe()}" if not c.collision_free
            else ", but the re-planned path exceeds a limit: " + "; ".join(u.describe() for u in chosen.limits if u.exceeded))
     if ok and target is not None and not chosen.pd_omega <= target:
         why = f", {PD_MISS} {chosen.pd_omega:.3g} rad/s (target {target:g})"

@@ -139,6 +139,15 @@ class ObjectSpec:
     spin_rate: float
     grapple: tuple[tuple[float, float], ...]
 
+    def grapple_positions(self, t, capture_time: float) -> np.ndarray:
+        """(len(t), arms, 2) the grapple points at times ``t`` (s): where they are at
+        ``capture_time``, turned back by the spin over the time still to go."""
+        angle = self.spin_rate * (np.asarray(t, dtype=float).reshape(-1) - capture_time)
+        c = np.asarray(self.center, dtype=float)
+        r = np.asarray(self.grapple, dtype=float) - c
+        cos, sin = np.cos(angle)[:, None], np.sin(angle)[:, None]
+        return c + np.stack([cos * r[:, 0] - sin * r[:, 1], sin * r[:, 0] + cos * r[:, 1]], axis=-1)
+
     def grapple_velocity(self, k: int) -> tuple[float, float]:
         """Velocity (m/s) of grapple point k: omega x (g - c)."""
         gx, gy = self.grapple[k]
@@ -331,7 +340,16 @@ def _object(table, n_arms: int, path="object") -> ObjectSpec:
     if not isinstance(t["grapple"], list) or len(t["grapple"]) != n_arms:
         raise ScenarioError(f"{path}.grapple", f"must list one [x, y] point per arm ({n_arms})")
     grapple = tuple(_vector(g, f"{path}.grapple[{k}]", 2) for k, g in enumerate(t["grapple"]))
-    return ObjectSpec(_vector(t["center"], f"{path}.center", 2), radius, _angle(t, "spin_rate", path, 0.0), grapple)
+    center = _vector(t["center"], f"{path}.center", 2)
+    for k, g in enumerate(grapple):
+        inside = radius - math.dist(g, center)
+        if inside > 1e-9 * radius:  # a hand at it would be inside the object
+            raise ScenarioError(f"{path}.grapple[{k}]", f"lies {inside:.3g} m inside the object (radius {radius:g} m): a "
+                                                        "grapple point is on its surface or outside it")
+        twin = next((j for j in range(k) if math.dist(grapple[j], g) < 1e-9 * radius), None)
+        if twin is not None:
+            raise ScenarioError(f"{path}.grapple[{k}]", f"is grapple[{twin}]'s point: each arm needs a point of its own")
+    return ObjectSpec(center, radius, _angle(t, "spin_rate", path, 0.0), grapple)
 
 
 def _start(table, robot: Robot, path="start") -> tuple[tuple[float, float, float], np.ndarray]:
@@ -706,8 +724,9 @@ def build_scenario(resolved: dict) -> Scenario:
     for i, segment in enumerate(segments):
         validate_segment(segment, robot.structure, planner, f"segments[{i}]")
         _check_capture(t["segments"][i], segment, len(robot.arms), f"segments[{i}]")
-    if obj is not None and any(isinstance(s, Mapping) and s.get("capture") for s in t["segments"]):
-        _check_reach(robot, base_pose, obj)
+    grapples = ([(f"object.grapple[{k}]", k, g) for k, g in enumerate(obj.grapple)]
+                if obj is not None and any(isinstance(s, Mapping) and s.get("capture") for s in t["segments"]) else [])
+    _check_reach(robot, base_pose, [*grapples, *_hand_targets(segments, len(robot.arms))])
     return Scenario(
         name=_string(t.get("name", "scenario"), "name"),
         case=_string(t.get("case", ""), "case"),
@@ -733,12 +752,13 @@ def _check_capture(table: Mapping, segment: SegmentSpec, arms: int, path: str) -
                                                            f"none is in {path}.independent")
 
 
-def _check_reach(robot: Robot, base_pose, obj: ObjectSpec) -> None:
-    """Each grapple point within its arm's reach of where the mount can be at capture: the
-    planners are reactionless, so the base keeps its attitude, and with the momentum zero the
-    system's centre of mass stays put, so the base moves by Σ m_i Δρ_i / M at most (ρ_i: link
-    i's centre of mass from the base's, |Δρ_i| ≤ 2 × its distance along the arm from the
-    mount). A point beyond that cannot be reached by any plan."""
+def _check_reach(robot: Robot, base_pose, targets) -> None:
+    """Each target ((field, arm, (x, y)): a grapple point, a task-level segment's end or via
+    position) within its arm's reach of where the mount can be: the planners are reactionless,
+    so the base keeps its attitude, and with the momentum zero the system's centre of mass
+    stays put, so the base moves by Σ m_i Δρ_i / M at most (ρ_i: link i's centre of mass from
+    the base's, |Δρ_i| ≤ 2 × its distance along the arm from the mount). A point beyond that
+    cannot be reached by any plan."""
     total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
     travel = 0.0
     for arm in robot.arms:
@@ -747,14 +767,29 @@ def _check_reach(robot: Robot, base_pose, obj: ObjectSpec) -> None:
             travel += 2 * link.mass * (along + link.com) / total
             along += link.length
     x, y, theta = base_pose
-    for k, arm in enumerate(robot.arms):
+    for where, k, (px, py) in targets:
+        arm = robot.arms[k]
         mx = x + math.cos(theta) * arm.mount[0] - math.sin(theta) * arm.mount[1]
         my = y + math.sin(theta) * arm.mount[0] + math.cos(theta) * arm.mount[1]
-        distance = math.hypot(obj.grapple[k][0] - mx, obj.grapple[k][1] - my)
+        distance = math.hypot(px - mx, py - my)
         reach = sum(link.length for link in arm.links)
         if distance > reach + travel:
-            raise ScenarioError(f"object.grapple[{k}]", f"is {distance:.3g} m from arm {k + 1}'s mount at the start: beyond its reach "
-                                                        f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
+            raise ScenarioError(where, f"is {distance:.3g} m from arm {k + 1}'s mount at the start: beyond its reach "
+                                       f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
+
+
+def _hand_targets(segments, arms: int):
+    """(field, arm, (x, y)) of every task-level end and via position that gives a hand's x and y."""
+    for i, segment in enumerate(segments):
+        if segment.level != "task":
+            continue
+        places = [(f"segments[{i}].end", segment.end)]
+        places += [(f"segments[{i}].via[{j}].position", via.position) for j, via in enumerate(segment.via)]
+        for where, position in places:
+            for k in range(arms):
+                x, y = position.get(f"ee{k + 1}.x"), position.get(f"ee{k + 1}.y")
+                if x is not None and y is not None:
+                    yield where, k, (float(x), float(y))
 
 
 def load_scenario(reference: str | Path, case: str | None = None, overrides: tuple[str, ...] = ()) -> Scenario:

@@ -59,6 +59,7 @@ import itertools
 import json
 import logging
 import os
+import re
 import signal
 import statistics
 import sys
@@ -95,6 +96,8 @@ CAPTURE_TIME = "capture_time"
 RESULT_COLUMNS = ("strategy", "success", "status", "stop_reason", "stop_time_s", "energy", "min_S", "min_clearance_m",
                   "collision_free", "max_omega_base", "runtime_s", "key")
 RESULTS_NAME, TABLE_NAME, OPTIMA_NAME = "results.csv", "table.csv", "optima"
+#: what study a sweep folder holds (its base scenario and axes) and every strategy run into it
+MANIFEST_NAME = "sweep.json"
 SWEEP_KEYS = {"base", "strategies", "simulate", "seed", "axes", "chain"}
 SOURCES = ("values", "grid", "random")
 #: grid values are rounded to this many significant digits, so that linspace's rounding
@@ -676,6 +679,8 @@ class SweepRun:
     computed: int
     reused: int
     shared: int = 0
+    #: the strategies of the table: this run's and those earlier runs left in the folder
+    strategies: tuple[str, ...] = ()
 
 
 def _start_worker(threads: str) -> None:
@@ -711,6 +716,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    strategies = _claim_folder(out_dir, sweep)
     results, columns = out_dir / RESULTS_NAME, sweep.columns
     done = read_results(results, columns)
     every = sweep.cases()
@@ -787,9 +793,30 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
         later = f", and {waiting_count} chained case(s) wait for them" if waiting_count else ""
         raise RlplanError(f"{len(broken)} case(s) were lost with their worker{later} (run again to retry them); "
                           f"first: {broken[0]}")
-    rows = table_rows(sweep, done)
+    rows = table_rows(sweep if strategies == sweep.strategies else replace(sweep, strategies=strategies), done)
     table = write_table(out_dir / TABLE_NAME, columns, rows)
-    return SweepRun(results, table, tuple(rows), len(pending), reused, shared)
+    return SweepRun(results, table, tuple(rows), len(pending), reused, shared, strategies)
+
+
+def _claim_folder(out_dir: Path, sweep: Sweep) -> tuple[str, ...]:
+    """Record in ``out_dir`` the study it holds (the base scenario and the axes' fields), or
+    refuse a sweep of another study there (its rows would mix with the first one's in the
+    table); the strategies of every run into it, this one's first, are the table's."""
+    manifest = out_dir / MANIFEST_NAME
+    study = {"reference": sweep.reference, "fields": [axis.field for axis in sweep.axes]}
+    try:
+        recorded = json.loads(manifest.read_text())
+    except FileNotFoundError:
+        recorded = {**study, "strategies": []}
+    except (OSError, ValueError) as exc:
+        raise ResultFileError(f"{manifest}: cannot read the folder's record of its sweep ({exc})") from None
+    if {k: recorded.get(k) for k in study} != study:
+        raise ScenarioError(str(out_dir), f"holds the sweep of {recorded.get('reference')} over {recorded.get('fields')}; "
+                                          f"this one ({sweep.reference} over {study['fields']}) needs a folder of its own")
+    strategies = tuple(dict.fromkeys((*sweep.strategies, *recorded.get("strategies", []))))
+    if list(strategies) != recorded.get("strategies"):
+        atomic_write_bytes(manifest, json.dumps({**study, "strategies": list(strategies)}, indent=1).encode())
+    return strategies
 
 
 def _read_optimum(folder: Path, key: str | None) -> dict | None:
@@ -908,6 +935,19 @@ def figure_axes(sweep: Sweep) -> tuple[str, str | None] | None:
 
 
 LABELS = {CAPTURE_TIME: "capture time (s)", "object.spin_rate": "object spin rate (rad/s)"}
+#: the units of a swept field, by the last part of its path
+UNITS = {"mass": "kg", "length": "m", "com": "m", "inertia": "kg m²", "radius": "m", "spin_rate": "rad/s",
+         "spin_rate_deg": "deg/s", "duration": "s", "dt": "s", "step": "s", "time": "s", "clearance": "m", "kp": "gain",
+         "kd": "gain", "max_rate": "rad/s", "max_torque": "N m", "max_time": "s", "mount_angle": "rad",
+         "mount_angle_deg": "deg"}
+
+
+def axis_label(field: str) -> str:
+    """A swept field as an axis label: its name, with its units where the field's last part says."""
+    if field in LABELS:
+        return LABELS[field]
+    unit = UNITS.get(re.sub(r"\[\d+\]$", "", field.rsplit(".", 1)[-1]))
+    return f"{field} ({unit})" if unit else field
 
 
 def _axis_values(rows: Sequence[Mapping], field: str | None) -> list:
@@ -950,7 +990,10 @@ def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str 
     norm = (LogNorm(min(positive), max(positive)) if positive and len(positive) == len(energies) and min(positive) < max(positive)
             else Normalize(min(energies, default=0.0), max(energies, default=1.0)))
     cmap = ScalarMappable(norm, "viridis")
-    fig = Figure(figsize=(1.2 + 2.9 * len(strategies), 3.4 if y else 2.0), layout="constrained")
+    # the legend's three entries need about 7 in side by side: fewer panels stack them
+    stacked = len(strategies) < 3
+    fig = Figure(figsize=(max(1.2 + 2.9 * len(strategies), 5.0), (3.4 if y else 2.4) + (0.5 if stacked else 0.0)),
+                 layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(strategies), sharey=True, squeeze=False)[0]
     for ax, name in zip(axes, strategies):
@@ -973,11 +1016,11 @@ def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str 
         ax.set_xlim(-0.5, len(xs) - 0.5)
         ax.set_ylim(-0.5, len(ys) - 0.5)
         ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
-        ax.set_xlabel(LABELS.get(x, x))
+        ax.set_xlabel(axis_label(x))
         ax.set_title(f"{name} ({sum(_true(r['success']) for r in mine)}/{len(mine)} reached)", fontsize=10)
     if y:
         axes[0].set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
-        axes[0].set_ylabel(LABELS.get(y, y))
+        axes[0].set_ylabel(axis_label(y))
     else:
         axes[0].set_yticks([])
     fig.colorbar(cmap, ax=list(axes), label="energy ∫τᵀτ dt (N² m² s)", shrink=0.9)
@@ -986,7 +1029,7 @@ def envelope_figure(table_rows: Sequence[Mapping], out_path: str | Path, x: str 
     if any(PD_MISS in r["status"] for r in rows):
         handles.append(Line2D([], [], linestyle="none", marker="$ω$", color="0.15", markersize=9,
                               label="over the PD base-rate target"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncols=1 if stacked else len(handles), fontsize=8, frameon=False)
     out_path = Path(out_path)
     _save_atomic(fig, out_path, DPI)
     return out_path

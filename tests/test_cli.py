@@ -904,3 +904,9 @@ def test_the_final_window_is_checked_with_the_intervals_a_flag_sets(capsys, tmp_
 def test_a_case_given_by_name_and_by_flag_must_agree(capsys):
     line = failure_line(run_main(capsys, "check", "paper:III-B", "--case", "III-C"), 2)
     assert line == "rlplan: --case: paper:III-B names case 'III-B', and --case names 'III-C': give one"
+
+
+def test_a_csv_writes_zero_without_its_sign():
+    from rlplan.cli import _csv_bytes
+
+    assert _csv_bytes({"a": np.array([-0.0, -1e-300 * 0, 2.5])}).decode().split() == ["a", "0", "0", "2.5"]

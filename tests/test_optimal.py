@@ -658,7 +658,7 @@ def test_a_refinement_is_capped_in_time_and_its_retry_is_the_same_re_solve(iii_c
     capped = 120.0 * optimal.REFINE_TIME
     assert [(kw["refine"], kw["max_time"]) for _, _, kw in calls] == ([(False, 120.0), (True, capped), (False, 120.0)]
                                                                      + [(True, capped)] * (optimal.REFINEMENTS - 1))
-    assert not result.success and "collides" in result.describe()
+    assert not result.success and "collides: arm1 link 2 / object 100.00-101.00 s, 0.1 mm deep" in result.describe()
 
 
 def test_a_hand_reaching_its_grapple_point_from_inside_the_object_is_solved_again_from_outside(paper_backend):

@@ -224,3 +224,23 @@ def test_the_planar_distances_agree_with_brute_force():
             box = np.clip(A, -half, half)
             assert clearance == pytest.approx(np.linalg.norm(A - box, axis=1).min(), abs=1e-3)
     assert crossings > 20  # the crossing branch is exercised
+
+
+# ---------------------------------------------------------------- the spinning object
+
+def test_the_grapple_points_turn_with_the_object_into_their_capture_positions():
+    """At the capture time the points are where the scenario puts them; their rate of change
+    (central differences) is the grapple velocity omega x (g - c) the planner's targets use;
+    half a turn earlier they are opposite, across the centre."""
+    obj = load_scenario("paper:III-C").object
+    T = 120.0
+    np.testing.assert_allclose(obj.grapple_positions([T], T)[0], obj.grapple, rtol=0, atol=1e-15)
+    dt = 1e-4
+    for t in (0.0, 61.3, T):
+        ahead, behind = obj.grapple_positions([t + dt], T)[0], obj.grapple_positions([t - dt], T)[0]
+        here = obj.grapple_positions([t], T)[0]
+        rotated = dataclasses.replace(obj, grapple=tuple(map(tuple, here)))
+        for k in range(len(obj.grapple)):
+            np.testing.assert_allclose((ahead[k] - behind[k]) / (2 * dt), rotated.grapple_velocity(k), rtol=1e-7, atol=1e-12)
+    half = obj.grapple_positions([T - np.pi / obj.spin_rate], T)[0]
+    np.testing.assert_allclose(half, 2 * np.asarray(obj.center) - np.asarray(obj.grapple), atol=1e-12)

@@ -641,6 +641,8 @@ IMPOSSIBLE = [
     ("object-radius-zero", "III-B", _set(("object", "radius"), 0.0), "object.radius"),
     ("grapple-count", "III-B", _set(("object", "grapple"), [[2.0, 1.5]]), "object.grapple"),
     ("spin-rate-twice", "III-C", _set(("object", "spin_rate_deg"), 1.0), "object.spin_rate"),
+    ("grapple-inside", "III-B", _set(("object", "grapple", 0), [2.0, 1.1]), "object.grapple[0]"),
+    ("grapple-shared", "III-B", _set(("object", "grapple", 1), [2.0, 1.5]), "object.grapple[1]"),
     # segments
     ("duration-zero", "III-B", _set(("segments", 0, "duration"), 0.0), "segments[0].duration"),
     ("duration-negative", "III-B", _set(("segments", 0, "duration"), -120.0), "segments[0].duration"),
@@ -650,6 +652,7 @@ IMPOSSIBLE = [
     ("unknown-level", "III-B", _set(("segments", 0, "level"), "cartesian"), "segments[0].level"),
     ("capture-without-object", "III-B", _delete(("object",)), "segments[0].capture"),
     ("capture-at-joint-level", "IV-C", _set(("segments", 1, "capture"), True), "segments[1].capture"),
+    ("end-beyond-reach", "IV-C", _set(("segments", 0, "end", "ee1.x"), 50.0), "segments[0].end"),
     ("gain-negative", "III-B", _set(("control", "kp"), -49.0), "control.kp"),
     ("planner-dt-zero", "III-B", _set(("planner", "dt"), 0.0), "planner.dt"),
     ("planner-refinements-bool", "III-B", _set(("planner", "max_refinements"), True), "planner.max_refinements"),

@@ -259,6 +259,24 @@ def test_an_interrupted_sweep_resumes_without_recomputing(tiny_run, tmp_path):
     assert run_sweep(sweep_of(TINY), tmp_path, executor=again, progress=False).reused == 8 and not again.submitted
 
 
+def test_a_folder_keeps_its_study_and_the_table_every_strategy_run_into_it(tiny_run, tmp_path):
+    """A second run with another strategy adds its rows to the first run's table (not replacing
+    it), and a sweep of other axes into the same folder is refused, naming both studies."""
+    (tmp_path / RESULTS_NAME).write_bytes(tiny_run.results.read_bytes())  # both strategies' rows, computed
+    executor = CountingExecutor()
+    only_a = run_sweep(sweep_of(TINY, strategies=["A"]), tmp_path, executor=executor, progress=False)
+    assert not executor.submitted and only_a.strategies == ("A",)
+    baseline = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
+    assert not executor.submitted and baseline.strategies == ("baseline", "A")
+    assert sorted(without_runtime(table(baseline.table)), key=str) == sorted(without_runtime(table(tiny_run.table)), key=str)
+    other = TINY.replace('field = "capture_time"\nvalues = [90.0, 120.0]', 'field = "planner.dt"\nvalues = [0.01, 0.02]')
+    assert other != TINY
+    with pytest.raises(ScenarioError) as info:
+        run_sweep(sweep_of(other), tmp_path, executor=executor, progress=False)
+    assert "capture_time" in info.value.reason and "planner.dt" in info.value.reason and "a folder of its own" in info.value.reason
+    assert not executor.submitted
+
+
 def test_an_edited_base_scenario_is_a_new_sweep_and_a_comment_is_not(tmp_path):
     """Resuming reuses a case's row only while the scenario it read is the same: a changed table
     of the base file (here an [optimal] table added) runs the cases again."""
@@ -605,3 +623,12 @@ def test_a_broken_pool_ends_a_chained_sweep_with_the_lost_cases_named(tmp_path, 
     with pytest.raises(RlplanError, match=r"^2 case\(s\) were lost with their worker, and 1 chained case\(s\) wait for them"):
         run_sweep(sweep, tmp_path, executor=BreakingExecutor(), progress=False)
     assert len(read_results(tmp_path / RESULTS_NAME, sweep.columns)) == 1
+
+
+def test_an_axis_is_labelled_with_its_field_s_units():
+    from rlplan.sweep import axis_label
+
+    assert axis_label("capture_time") == "capture time (s)"
+    assert axis_label("robot.arms[0].links[2].mass") == "robot.arms[0].links[2].mass (kg)"
+    assert axis_label("optimal.clearance") == "optimal.clearance (m)"
+    assert axis_label("object.grapple[1]") == "object.grapple[1]"  # no units known: the path alone
