@@ -364,6 +364,15 @@ def movie_writer(path: Path, fps: int = 20, field: str = "path"):
     return animation.FFMpegWriter(fps=fps)
 
 
+def _capture_time(scenario: Scenario) -> float:
+    """When the hands reach the grapple points: the end of the last segment with ``capture``
+    (where the object's grapple points are as the scenario gives them), else the plan's end."""
+    ends = np.cumsum([segment.duration for segment in scenario.segments])
+    tables = scenario.resolved.get("segments", [])
+    captures = [end for end, table in zip(ends, tables) if isinstance(table, dict) and table.get("capture")]
+    return float(captures[-1] if captures else scenario.duration)
+
+
 def animate_plan(plan: Plan, scenario: Scenario, backend: Backend, path: str | Path, fps: int = 20,
                  frames: int = 120, dpi: int = 80) -> Path:
     """An animation of the robot following ``plan`` (the motion behind the paper's snapshot figures).
@@ -409,7 +418,7 @@ def animate_plan(plan: Plan, scenario: Scenario, backend: Backend, path: str | P
     trails = [ax.plot([], [], color=ARM_COLORS[a % len(ARM_COLORS)], linewidth=1.5)[0] for a in range(n_arms)]
     clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top")
     # the grapple points move with the spinning object, to where the x marks them at capture
-    moving = (scenario.object.grapple_positions(plan.t[rows], scenario.duration) if scenario.object is not None
+    moving = (scenario.object.grapple_positions(plan.t[rows], _capture_time(scenario)) if scenario.object is not None
               else np.zeros((len(rows), 0, 2)))
     grapples = ax.plot([], [], "o", color="k", markersize=5, zorder=6, gid="grapple-now")[0]
 

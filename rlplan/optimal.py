@@ -1134,6 +1134,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     if isinstance(warm_start, str):  # a strategy by name, as ``rlplan optimize --warm-start`` takes it
         if warm_start not in WARM_STRATEGIES:
             raise ScenarioError("warm_start", f"names a start as auto, none, A, B or C, got {warm_start!r}")
+        from .sweep import auto_start
+
         warm_label = auto_start(scenario) if warm_start == "auto" else warm_start
         warm_start = None if warm_label == "none" else strategy_plan(warm_label, scenario, backend)
     symbolic = load_backend(structure, prefer="casadi")
@@ -1550,15 +1552,8 @@ FLAGS = {"optimal.max_time": "--max-time", "optimal.objective": "--objective", "
 
 
 #: the starts ``--warm-start`` names (anything else is an optimal plan file); auto is C where
-#: the paper's strategies apply (``sweep.strategy_refusal``), else none
+#: it can be planned on the scenario (``sweep.auto_start``), else none
 WARM_STRATEGIES = ("auto", "none", "A", "B", "C")
-
-
-def auto_start(scenario: Scenario) -> str:
-    """The start ``auto`` means: strategy C where the paper's strategies apply, else cold."""
-    from .sweep import strategy_refusal
-
-    return "C" if strategy_refusal("C", scenario) is None else "none"
 
 
 @contextlib.contextmanager
@@ -1598,7 +1593,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     from pathlib import Path
 
     from .results import plan_metadata
-    from .sweep import strategy_refusal
+    from .sweep import auto_start, strategy_problem
 
     # every option is checked before a backend is loaded or a strategy planned; a flag given
     # replaces the scenario's [optimal] value
@@ -1629,9 +1624,9 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     if label == "auto":
         label = auto_start(scenario)
     elif strategy and label != "none":  # before the backend is made
-        refusal = strategy_refusal(label, scenario)
-        if refusal is not None:
-            raise ScenarioError("--warm-start" if refusal.field == "strategy" else refusal.field, refusal.reason)
+        problem = strategy_problem(label, scenario)
+        if problem is not None:
+            raise ScenarioError("--warm-start" if problem.field == "strategy" else problem.field, problem.reason)
     backend = make_backend(scenario.robot.structure, args)
     if strategy:
         warm = None if label == "none" else strategy_plan(label, scenario, backend)

@@ -98,19 +98,26 @@ def _kept(path: Path) -> str:
     try:
         os.link(path, keep)
     except OSError:
-        shutil.copy2(path, keep)
+        try:
+            shutil.copy2(path, keep)
+        except BaseException:
+            Path(keep).unlink(missing_ok=True)
+            raise
     return keep
 
 
 def atomic_write_files(files: dict[Path, bytes]) -> tuple[Path, ...]:
     """Write each of ``files`` ({path: data}) through a temporary file in its folder, then
     rename them all with Ctrl-C held: the set (a plan and its CSV) is then all new or all as it
-    was, also when a rename fails (an unwritable CSV beside a plan)."""
+    was, also when a rename fails (an unwritable CSV beside a plan). Should putting a file back
+    fail too, its earlier content stays beside it and the error says where."""
     paths = [Path(p) for p in files]
-    current = paths[0]
+    if len({os.path.realpath(p) for p in paths}) != len(paths):
+        raise ValueError(f"a set of files names one file twice: {[str(p) for p in paths]}")
+    current = paths[0] if paths else None
     try:
         with _interrupts_deferred():
-            temporary, kept, replaced = {}, {}, []
+            temporary, kept, replaced, stranded = {}, {}, [], {}
             try:
                 for current, data in zip(paths, files.values()):
                     current.parent.mkdir(parents=True, exist_ok=True)
@@ -121,17 +128,27 @@ def atomic_write_files(files: dict[Path, bytes]) -> tuple[Path, ...]:
                     os.replace(temporary[current], current)
                     del temporary[current]
                     replaced.append(current)
-            except BaseException:
-                for path in reversed(replaced):  # back to the set as it was
-                    if path in kept:
-                        os.replace(kept.pop(path), path)
-                    else:
-                        path.unlink(missing_ok=True)
+            except BaseException as failure:
+                for path in reversed(replaced):  # back to the set as it was, each file as far as it goes
+                    try:
+                        if path in kept:
+                            os.replace(kept[path], path)
+                            del kept[path]
+                        else:
+                            path.unlink(missing_ok=True)
+                    except OSError:
+                        stranded[path] = kept.pop(path, None)
+                if stranded:
+                    where = "; ".join(f"{path} (its earlier content is in {old})" if old else str(path)
+                                      for path, old in stranded.items())
+                    raise OSError(getattr(failure, "errno", None) or 5, f"could not put back {where}") from failure
                 raise
             finally:
                 for name in (*temporary.values(), *kept.values()):
                     Path(name).unlink(missing_ok=True)
     except OSError as exc:  # the user's path, not the temporary file's, is what the message must name
+        if exc.filename is None and str(exc.strerror or "").startswith("could not put back"):
+            raise
         raise type(exc)(exc.errno, exc.strerror, str(current)) from None
     return tuple(paths)
 

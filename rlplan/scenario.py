@@ -343,10 +343,11 @@ def _object(table, n_arms: int, path="object") -> ObjectSpec:
     center = _vector(t["center"], f"{path}.center", 2)
     for k, g in enumerate(grapple):
         inside = radius - math.dist(g, center)
-        if inside > 1e-9 * radius:  # a hand at it would be inside the object
+        # a hand at it would be inside the object; a rim point written to a few decimals is not
+        if inside > 1e-4 * radius:
             raise ScenarioError(f"{path}.grapple[{k}]", f"lies {inside:.3g} m inside the object (radius {radius:g} m): a "
                                                         "grapple point is on its surface or outside it")
-        twin = next((j for j in range(k) if math.dist(grapple[j], g) < 1e-9 * radius), None)
+        twin = next((j for j in range(k) if math.dist(grapple[j], g) < 1e-4 * radius), None)
         if twin is not None:
             raise ScenarioError(f"{path}.grapple[{k}]", f"is grapple[{twin}]'s point: each arm needs a point of its own")
     return ObjectSpec(center, radius, _angle(t, "spin_rate", path, 0.0), grapple)

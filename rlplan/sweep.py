@@ -422,9 +422,10 @@ def _check_strategies(sweep: Sweep) -> None:
     assignments = tuple((axis.field, axis.values[0]) for axis in sweep.axes)
     scenario = case_scenario(sweep.reference, assignments)
     for k, name in enumerate(sweep.strategies):
-        strategy = "C" if name == "optimal" else name
-        if strategy in STRATEGY_CASES:
-            _refused_as(f"sweep.strategies[{k}]", lambda: strategy_scenario(strategy, scenario, capture_time(assignments)))
+        if name in STRATEGY_CASES:  # "optimal" starts cold where C cannot be planned (``auto_start``)
+            _refused_as(f"sweep.strategies[{k}]", lambda: strategy_scenario(name, scenario, capture_time(assignments)))
+        elif name == "optimal" and scenario.object is None:
+            raise ScenarioError(f"sweep.strategies[{k}]", "the optimal planner captures an object: the scenario has none")
 
 
 # ---------------------------------------------------------------- the scenarios of a case
@@ -472,6 +473,25 @@ def strategy_refusal(name: str, scenario: Scenario) -> ScenarioError | None:
     if scenario.object is None:
         return ScenarioError("object", f"strategy {name} captures an object: the scenario has none")
     return None
+
+
+def strategy_problem(name: str, scenario: Scenario, capture: float | None = None) -> ScenarioError | None:
+    """Why strategy ``name`` cannot be planned on ``scenario`` (``strategy_refusal``, or its
+    segments refusing this scenario, e.g. an end out of a moved robot's reach), or None."""
+    refusal = strategy_refusal(name, scenario)
+    if refusal is not None:
+        return refusal
+    try:
+        strategy_scenario(name, scenario, capture)
+    except ScenarioError as exc:
+        return ScenarioError("strategy", f"{name} (the paper's {STRATEGY_CASES[name]}) cannot be planned on this scenario: {exc}")
+    return None
+
+
+def auto_start(scenario: Scenario, capture: float | None = None) -> str:
+    """The start ``auto`` means for the optimal planner: strategy C where it can be planned on
+    ``scenario``, else cold ("none")."""
+    return "C" if strategy_problem("C", scenario, capture) is None else "none"
 
 
 def strategy_scenario(name: str, scenario: Scenario, capture: float | None = None) -> Scenario:
@@ -538,12 +558,14 @@ def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan |
         except ScenarioError:  # an optimum of another shape (intervals, joints): from C, as on any failure
             pass
     if result is None or not result.success:
-        warm = _plan(strategy_scenario("C", scenario, capture), backend)
-        again = optimize(scenario, backend, options, warm_start=warm, warm_label="C")
+        label = auto_start(scenario, capture)
+        warm = _plan(strategy_scenario("C", scenario, capture), backend) if label == "C" else None
+        again = optimize(scenario, backend, options, warm_start=warm, warm_label=label)
         if result is None or again.success or not result.plan:
             result = again
-            note = ("" if case.after is None else " (from C: the start from the previous case's optimum failed)" if start is not None
-                    else " (from C: the case before it in the chain has no optimum)")
+            start_name = "from C" if label == "C" else "cold"
+            note = ("" if case.after is None else f" ({start_name}: the start from the previous case's optimum failed)"
+                    if start is not None else f" ({start_name}: the case before it in the chain has no optimum)")
     status = (result.status if result.plan is not None else result.describe()) + note
     return scenario, result.plan, status, backend, result.optimum.as_dict() if result.success else None
 
@@ -716,9 +738,9 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    strategies = _claim_folder(out_dir, sweep)
     results, columns = out_dir / RESULTS_NAME, sweep.columns
-    done = read_results(results, columns)
+    done = read_results(results, columns)  # a folder of other columns is refused here, before it is claimed
+    strategies = _claim_folder(out_dir, sweep, done)
     every = sweep.cases()
     distinct: dict[str, Case] = {}  # the cases of one key (``read_assignments``) are planned once
     for case in every:
@@ -793,28 +815,33 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
         later = f", and {waiting_count} chained case(s) wait for them" if waiting_count else ""
         raise RlplanError(f"{len(broken)} case(s) were lost with their worker{later} (run again to retry them); "
                           f"first: {broken[0]}")
-    rows = table_rows(sweep if strategies == sweep.strategies else replace(sweep, strategies=strategies), done)
+    try:  # the table of every strategy run into the folder (one this sweep refuses: its own alone)
+        shown = sweep if strategies == sweep.strategies else replace(sweep, strategies=strategies)
+    except ScenarioError:
+        shown, strategies = sweep, sweep.strategies
+    rows = table_rows(shown, done)
     table = write_table(out_dir / TABLE_NAME, columns, rows)
     return SweepRun(results, table, tuple(rows), len(pending), reused, shared, strategies)
 
 
-def _claim_folder(out_dir: Path, sweep: Sweep) -> tuple[str, ...]:
-    """Record in ``out_dir`` the study it holds (the base scenario and the axes' fields), or
+def _claim_folder(out_dir: Path, sweep: Sweep, done: Mapping[str, Mapping[str, str]]) -> tuple[str, ...]:
+    """Record in ``out_dir`` the study it holds (the sweep's base and the axes' fields), or
     refuse a sweep of another study there (its rows would mix with the first one's in the
-    table); the strategies of every run into it, this one's first, are the table's."""
+    table); the strategies of every run into it, this one's first, are the table's. A folder
+    from before the record takes this sweep as its study, with the strategies of its rows."""
     manifest = out_dir / MANIFEST_NAME
-    study = {"reference": sweep.reference, "fields": [axis.field for axis in sweep.axes]}
+    study = {"base": sweep.base, "fields": [axis.field for axis in sweep.axes]}
     try:
         recorded = json.loads(manifest.read_text())
     except FileNotFoundError:
-        recorded = {**study, "strategies": []}
+        recorded = {**study, "strategies": list(dict.fromkeys(row["strategy"] for row in done.values()))}
     except (OSError, ValueError) as exc:
         raise ResultFileError(f"{manifest}: cannot read the folder's record of its sweep ({exc})") from None
     if {k: recorded.get(k) for k in study} != study:
-        raise ScenarioError(str(out_dir), f"holds the sweep of {recorded.get('reference')} over {recorded.get('fields')}; "
-                                          f"this one ({sweep.reference} over {study['fields']}) needs a folder of its own")
+        raise ScenarioError(str(out_dir), f"holds the sweep of {recorded.get('base')} over {recorded.get('fields')}; "
+                                          f"this one ({sweep.base} over {study['fields']}) needs a folder of its own")
     strategies = tuple(dict.fromkeys((*sweep.strategies, *recorded.get("strategies", []))))
-    if list(strategies) != recorded.get("strategies"):
+    if not manifest.exists() or list(strategies) != recorded.get("strategies"):
         atomic_write_bytes(manifest, json.dumps({**study, "strategies": list(strategies)}, indent=1).encode())
     return strategies
 
@@ -937,9 +964,9 @@ def figure_axes(sweep: Sweep) -> tuple[str, str | None] | None:
 LABELS = {CAPTURE_TIME: "capture time (s)", "object.spin_rate": "object spin rate (rad/s)"}
 #: the units of a swept field, by the last part of its path
 UNITS = {"mass": "kg", "length": "m", "com": "m", "inertia": "kg m²", "radius": "m", "spin_rate": "rad/s",
-         "spin_rate_deg": "deg/s", "duration": "s", "dt": "s", "step": "s", "time": "s", "clearance": "m", "kp": "gain",
-         "kd": "gain", "max_rate": "rad/s", "max_torque": "N m", "max_time": "s", "mount_angle": "rad",
-         "mount_angle_deg": "deg"}
+         "spin_rate_deg": "deg/s", "duration": "s", "dt": "s", "step": "s", "time": "s", "clearance": "m",
+         "max_rate": "rad/s", "max_torque": "N m", "max_time": "s", "mount_angle": "rad", "mount_angle_deg": "deg",
+         "final": "s", "pd_base_rate": "rad/s", "tip_exclusion": "m"}
 
 
 def axis_label(field: str) -> str:

@@ -385,8 +385,8 @@ def test_the_paper_s_strategies_are_refused_on_another_robot_by_name(capsys, tmp
     """Strategies A, B, C are the paper's segments for its two 3-link arms: on three arms the
     default start is cold (auto), and asking for C names the flag and the robot's arms, before
     any model is built."""
-    from rlplan.optimal import auto_start, strategy_plan
-    from rlplan.sweep import strategy_refusal
+    from rlplan.optimal import strategy_plan
+    from rlplan.sweep import auto_start, strategy_refusal
 
     path = tmp_path / "tri.toml"
     path.write_text(THREE_ARMS, encoding="utf-8")
@@ -403,6 +403,12 @@ def test_the_paper_s_strategies_are_refused_on_another_robot_by_name(capsys, tmp
     assert info.value.field == "strategy" and "IV-B" in info.value.reason
     at_rest = load_scenario("paper:III-C")
     assert strategy_refusal("A", dataclasses.replace(at_rest, object=None)).field == "object"
+    # the paper's robot moved 6 m along x: C's absolute ends are out of its reach, so auto is cold
+    shift = ("start.base=[6.0, 0.0, 0.0]", "start.ee[0].x=6.3", "start.ee[1].x=6.7", "object.center=[8.0, 1.0]",
+             "object.grapple=[[8.0, 1.5], [8.0, 0.5]]")
+    assert auto_start(load_scenario("paper:III-C", overrides=shift)) == "none"
+    line = failure_line(run_main(capsys, "optimize", "paper:III-C", *(f"--set={a}" for a in shift), "--warm-start", "C"), 2)
+    assert line.startswith("rlplan: --warm-start: C (the paper's IV-C) cannot be planned on this scenario: ") and "reach" in line, line
 
 
 def test_set_makes_the_singular_case_plannable(env, work):

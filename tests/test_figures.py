@@ -211,3 +211,17 @@ def test_animate_plan_writes_the_movie_its_name_asks_for(tmp_path, case_run, pap
     with pytest.raises(ScenarioError, match=r"must name a .gif or an .mp4 file, got '.*motion.txt'"):
         figures.animate_plan(run.plan, run.scenario, paper_backend, tmp_path / "motion.txt", fps=5, frames=4)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["motion.gif"] + ["motion.mp4"] * animation.writers.is_available("ffmpeg"))
+
+
+def test_the_animation_turns_the_grapple_points_to_the_capture_segment_s_end():
+    """The capture is at the end of the segment with ``capture`` (IV-C: its third, at 120 s), not
+    necessarily the plan's end: a segment after it leaves the object's points as they were."""
+    from rlplan.figures import _capture_time
+    from rlplan.scenario import build_scenario, load_scenario
+
+    s = load_scenario("paper:IV-C")
+    assert _capture_time(s) == 120.0
+    document = {**s.resolved, "segments": [*s.resolved["segments"],
+                                           {"level": "joint", "duration": 10.0, "independent": ["phi2", "phi3", "phi4", "phi5", "phi6"]}]}
+    longer = build_scenario(document)
+    assert longer.duration == 130.0 and _capture_time(longer) == 120.0

@@ -427,3 +427,51 @@ def test_json_for_other_programs_is_strict():
     text = json_bytes(value).decode()
     assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in strict JSON")) == {
         "nan": None, "inf": None, "array": [1.0, None], "n": 3, "flag": True, "nested": [[0.5]], "path": "a/b"}
+
+
+def test_a_set_naming_one_file_twice_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    plan = tmp_path / "plan.npz"
+    plan.write_bytes(b"old")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="one file twice"):
+        atomic_write_files({plan: b"new", "plan.npz": b"newer"})  # absolute and relative
+    assert plan.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["plan.npz"]
+    assert atomic_write_files({}) == ()
+
+
+def test_without_hard_links_the_earlier_file_is_kept_as_a_copy(tmp_path, monkeypatch):
+    """On a file system without hard links the backup is a copy, and a failed second rename
+    still puts the first file back."""
+    plan, table = tmp_path / "plan.npz", tmp_path / "plan.csv"
+    plan.write_bytes(b"old plan")
+    table.mkdir()  # the CSV's rename fails
+
+    def no_links(src, dst):
+        raise OSError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "link", no_links)
+    with pytest.raises(OSError):
+        atomic_write_files({plan: b"new plan", table: b"new table"})
+    assert plan.read_bytes() == b"old plan" and sorted(p.name for p in tmp_path.iterdir()) == ["plan.csv", "plan.npz"]
+
+
+def test_a_file_that_cannot_be_put_back_is_named_with_where_its_content_is(tmp_path, monkeypatch):
+    """The rename of the second file fails, and so does putting the first one back: the error
+    says where the first file's earlier content is, and that copy is not deleted."""
+    plan, table = tmp_path / "plan.npz", tmp_path / "plan.csv"
+    plan.write_bytes(b"old plan")
+    table.write_bytes(b"old table")
+    replace = os.replace
+
+    def failing(src, dst):
+        if Path(dst) == table or Path(src).name.endswith(".old"):
+            raise OSError(13, "Permission denied")
+        return replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", failing)
+    with pytest.raises(OSError, match="could not put back") as info:
+        atomic_write_files({plan: b"new plan", table: b"new table"})
+    monkeypatch.undo()
+    kept = [p for p in tmp_path.iterdir() if p.name.endswith(".old")]
+    assert len(kept) == 1 and kept[0].read_bytes() == b"old plan" and str(kept[0]) in str(info.value)
+    assert table.read_bytes() == b"old table"

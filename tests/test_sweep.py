@@ -148,6 +148,9 @@ def test_a_strategy_the_scenario_cannot_take_is_refused(tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_sweep(tmp_path / "s.toml")
     assert info.value.field == "sweep.strategies[1]" and "strategy A captures an object: the scenario has none" in info.value.reason
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(tmp_path / "s.toml", strategies=["baseline", "optimal"])
+    assert info.value.field == "--strategies[1]" and "captures an object" in info.value.reason
     # the base, relative to the sweep file, is found next to it whatever the working folder
     assert load_sweep(tmp_path / "s.toml", strategies=["baseline"]).reference == str(scenario)
 
@@ -261,19 +264,29 @@ def test_an_interrupted_sweep_resumes_without_recomputing(tiny_run, tmp_path):
 
 def test_a_folder_keeps_its_study_and_the_table_every_strategy_run_into_it(tiny_run, tmp_path):
     """A second run with another strategy adds its rows to the first run's table (not replacing
-    it), and a sweep of other axes into the same folder is refused, naming both studies."""
-    (tmp_path / RESULTS_NAME).write_bytes(tiny_run.results.read_bytes())  # both strategies' rows, computed
+    it), a folder from before its record takes the strategies of its rows, and a sweep of other
+    axes into the same folder is refused, naming both studies."""
+    whole = sorted(without_runtime(table(tiny_run.table)), key=str)
     executor = CountingExecutor()
-    only_a = run_sweep(sweep_of(TINY, strategies=["A"]), tmp_path, executor=executor, progress=False)
-    assert not executor.submitted and only_a.strategies == ("A",)
-    baseline = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
-    assert not executor.submitted and baseline.strategies == ("baseline", "A")
-    assert sorted(without_runtime(table(baseline.table)), key=str) == sorted(without_runtime(table(tiny_run.table)), key=str)
-    other = TINY.replace('field = "capture_time"\nvalues = [90.0, 120.0]', 'field = "planner.dt"\nvalues = [0.01, 0.02]')
-    assert other != TINY
-    with pytest.raises(ScenarioError) as info:
-        run_sweep(sweep_of(other), tmp_path, executor=executor, progress=False)
-    assert "capture_time" in info.value.reason and "planner.dt" in info.value.reason and "a folder of its own" in info.value.reason
+    only_a = run_sweep(sweep_of(TINY, strategies=["A"]), tmp_path / "new", executor=executor, progress=False)
+    assert len(executor.submitted) == 4 and only_a.strategies == ("A",)
+    executor.submitted.clear()
+    baseline = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path / "new", executor=executor, progress=False)
+    assert len(executor.submitted) == 4 and baseline.strategies == ("baseline", "A")
+    assert sorted(without_runtime(table(baseline.table)), key=str) == whole
+    executor.submitted.clear()
+    (tmp_path / RESULTS_NAME).write_bytes(tiny_run.results.read_bytes())  # an old folder: rows, no record
+    old = run_sweep(sweep_of(TINY, strategies=["A"]), tmp_path, executor=executor, progress=False)
+    assert not executor.submitted and old.strategies == ("A", "baseline")
+    assert sorted(without_runtime(table(old.table)), key=str) == whole
+    other_axes = TINY.replace('field = "capture_time"\nvalues = [90.0, 120.0]', 'field = "planner.dt"\nvalues = [0.01, 0.02]')
+    other_base = TINY.replace('base = "paper:III-C"', 'base = "paper:III-B"')
+    assert other_axes != TINY != other_base
+    with pytest.raises(ResultFileError, match="use another output folder"):  # its columns are not the folder's
+        run_sweep(sweep_of(other_axes), tmp_path, executor=executor, progress=False)
+    with pytest.raises(ScenarioError) as info:  # the same columns, another study
+        run_sweep(sweep_of(other_base), tmp_path, executor=executor, progress=False)
+    assert "paper:III-C" in info.value.reason and "paper:III-B" in info.value.reason and "a folder of its own" in info.value.reason
     assert not executor.submitted
 
 
