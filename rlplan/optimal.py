@@ -101,6 +101,7 @@ import contextlib
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -1481,10 +1482,39 @@ def _interrupts_recorded():
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, handler)
+    stderr = sys.stderr
+    sys.stderr = filtered = _WithoutInterruptWarning(stderr)
     try:
         yield seen
     finally:
+        filtered.release()
+        sys.stderr = stderr
         signal.signal(signal.SIGINT, previous)
+
+
+class _WithoutInterruptWarning:
+    """``stream`` without CasADi's warning line on a Ctrl-C inside IPOPT, which it writes to
+    Python's sys.stderr in pieces: the interrupt itself is handed back to the caller (and the
+    command line says "interrupted"). Whole lines pass on; ``release`` passes on the rest."""
+
+    def __init__(self, stream):
+        self._stream, self._line = stream, ""
+
+    def write(self, text: str) -> int:
+        self._line += text
+        while "\n" in self._line:
+            line, self._line = self._line.split("\n", 1)
+            if 'WARNING("KeyboardInterruptException")' not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def release(self) -> None:
+        if self._line and 'WARNING("KeyboardInterruptException")' not in self._line:
+            self._stream.write(self._line)
+        self._line = ""
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 def replan(scenario: Scenario, backend: Backend, times, phi, u, a, dependent: int, split: int,

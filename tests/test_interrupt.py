@@ -49,6 +49,8 @@ def test_ctrl_c_stops_cleanly_without_partial_files(command, after, busy, tmp_pa
     code, out, err = _interrupt(command, tmp_path, cache_dir, after, busy)
     assert code == 130, (code, err[-2000:])
     assert "interrupted" in err and "Traceback" not in err
+    # one line: CasADi's own warning of a Ctrl-C inside IPOPT is not shown
+    assert err.strip().splitlines() == ["rlplan: interrupted; no partial result was written"], err[-2000:]
     out_dir = tmp_path / "out"
     if out_dir.exists():
         assert _leftovers(out_dir) == []
@@ -79,3 +81,19 @@ def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path, cache_dir, pa
     again = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     assert f"8 cases: {8 - done} computed, {done} already in" in again.stdout
+
+
+def test_casadi_s_interrupt_warning_is_dropped_from_stderr_and_other_lines_pass():
+    """CasADi writes its warning in pieces; the filter drops that line only."""
+    import io
+
+    from rlplan.optimal import _WithoutInterruptWarning
+
+    sink = io.StringIO()
+    filtered = _WithoutInterruptWarning(sink)
+    for piece in ("CasADi - 2026-12-24 WARNING(\"", "KeyboardInterruptException", "\") [", ".../ipopt_nlp.cpp:132", "]\n",
+                  "a line of its own\n", "and a rest"):
+        filtered.write(piece)
+    assert sink.getvalue() == "a line of its own\n"
+    filtered.release()
+    assert sink.getvalue() == "a line of its own\nand a rest"
