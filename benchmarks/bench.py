@@ -1010,10 +1010,13 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
                                 [time.perf_counter() - t0], None, status=f"failed: {type(exc).__name__}: {exc}".splitlines()[0]))
                 continue
             seconds = time.perf_counter() - t0
-            rows.append(row("optimal", f"optimize III-C, {intervals} intervals, {label}", compiled.kind, [seconds], None,
-                            success=bool(result.success), status=result.status, iterations=int(result.iterations),
-                            solve_seconds=float(result.solve_seconds), setup_seconds=float(result.setup_seconds),
-                            energy=float(result.energy), intervals=intervals, time_limit_s=limit))
+            # timed in IPOPT's time: the first call of a shape also makes the NLP's functions
+            # (setup_seconds), which a cold row would otherwise count as solving
+            rows.append(row("optimal", f"optimize III-C, {intervals} intervals, {label} (IPOPT time)", compiled.kind,
+                            [float(result.solve_seconds)], None, success=bool(result.success), status=result.status,
+                            iterations=int(result.iterations), solve_seconds=float(result.solve_seconds),
+                            setup_seconds=float(result.setup_seconds), wall_seconds=seconds, energy=float(result.energy),
+                            intervals=intervals, time_limit_s=limit))
             if label == "warm C" and result.success:  # a trade study's next case, from this optimum
                 rows.append(_neighbour_row(scenario_name, compiled, result, intervals, limit))
     return {"status": "ok", "rows": rows}

@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from rlplan.backend import generate
-from rlplan.errors import BuildError
+from rlplan.cli import parse_structure
+from rlplan.errors import BuildError, ScenarioError
 from rlplan.scenario import load_robot
 
 GENERATED = Path(__file__).resolve().parent.parent / "generated"
@@ -27,9 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(GENERATED), help=f"output folder (default {GENERATED})")
     parser.add_argument("--force", action="store_true", help="rebuild even when the build is current")
     args = parser.parse_args(argv)
-    structure = tuple(int(x) for x in args.structure.split(",")) if args.structure else load_robot(args.scenario).structure
     try:
+        structure = parse_structure(args.structure) if args.structure is not None else load_robot(args.scenario).structure
         result = generate(structure, Path(args.out), force=args.force)
+    except ScenarioError as exc:  # as ``rlplan codegen`` says it
+        print(f"codegen: {exc}", file=sys.stderr)
+        return 2
     except BuildError as exc:
         print(f"codegen: {exc}", file=sys.stderr)
         return 5

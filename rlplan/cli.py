@@ -80,7 +80,7 @@ def _backend(structure, args):
     return load_backend(structure, prefer=args.backend)
 
 
-def _structure(text: str) -> tuple[int, ...]:
+def parse_structure(text: str) -> tuple[int, ...]:
     try:
         structure = tuple(int(x) for x in text.split(","))
     except ValueError:
@@ -241,10 +241,8 @@ def cmd_plan(args) -> int:
     finally:
         progress.close()
     _save_plan_files(out, csv_path, plan, _metadata(s, backend), s.robot.structure)
-    # the stop's S is below every output point's: the lowest the plan reached
-    lowest = min(plan.S.min(), plan.stop.S) if plan.stop is not None else plan.S.min()
     contact = clearances(plan, s, backend).describe().replace("collides", "COLLIDES", 1)
-    _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {lowest:.4g}, "
+    _print(args, f"{s.label}: {plan.status}, {len(plan.t)} points to t = {plan.t[-1]:.2f} s, min S {plan.min_S:.4g}, "
                  f"{contact}, backend {plan.backend}; wrote {out} and {csv_path}")
     _print_limits(args, s.label, plan_limit_uses(backend, s.robot, plan))
     if not plan.ok:
@@ -442,7 +440,7 @@ def cmd_codegen(args) -> int:
     from .backend import generate
     from .scenario import load_robot
 
-    structures = [_structure(args.structure)] if args.structure is not None else [load_robot(args.scenario).structure]
+    structures = [parse_structure(args.structure)] if args.structure is not None else [load_robot(args.scenario).structure]
     out = writable(args.out, folder=True) if args.out else None
     for structure in structures:
         result = generate(structure, out, force=args.force)
@@ -453,13 +451,18 @@ def cmd_codegen(args) -> int:
 def cmd_info(args) -> int:
     import casadi
 
-    from .backend import compiler_identity, default_cache_dir, find_compiler
+    from .backend import compiler_identity, default_cache_dir, find_compiler, no_compiler_reason
 
     cc = find_compiler()
     print(f"rlplan {__version__}; Python {platform.python_version()}; casadi {casadi.__version__}; numpy {np.__version__}")
-    print(f"C compiler: {compiler_identity(cc) if cc else 'none found (in-process CasADi will be used)'}")
+    print(f"C compiler: {compiler_identity(cc) if cc else no_compiler_reason() + ' (in-process CasADi will be used)'}")
     print(f"cache folder: {default_cache_dir()}")
-    print(f"backend: {'compiled' if cc else 'casadi'} (override with --backend)")
+    if args.backend == "auto":
+        print(f"backend: {'compiled' if cc else 'casadi'} (override with --backend)")
+    elif args.backend == "compiled" and not cc:
+        print("backend: compiled, as --backend asks, but it cannot be built without a C compiler (commands will fail)")
+    else:
+        print(f"backend: {args.backend}, as --backend asks")
     return EXIT_OK
 
 

@@ -150,8 +150,12 @@ def plot_paths(plan: Plan, scenario: Scenario, backend: Backend, ax=None, snapsh
 def plot_base_rate(sim: Simulation | Plan, ax=None) -> Figure:
     """Figures 3, 10, 14, 21: base angular velocity against time."""
     fig, ax = _new_axes(ax)
-    rates = sim.v if isinstance(sim, Simulation) else sim.qdot
-    ax.plot(sim.t, rates[:, 2], color="k", linewidth=1.2, gid="base-rate")
+    simulated = isinstance(sim, Simulation)
+    rates = sim.v if simulated else sim.qdot
+    # the plan's own rate is zero to rounding: what a simulation shows is its tracking law's error
+    label = f"simulation ({sim.law})" if simulated else "plan"
+    ax.plot(sim.t, rates[:, 2], color="k", linewidth=1.2, gid="base-rate", label=label)
+    ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(r"base angular velocity $\omega_b$ (rad/s)")
     ax.grid(True, alpha=0.3)
@@ -204,7 +208,7 @@ def _singularity_series(plan: Plan, which: str) -> tuple[np.ndarray, str]:
         levels = {record.level for record in plan.segments}
         matrix = {"task": r"\tilde{H}_{bh}^d", "joint": r"\tilde{H}_{bm}^d"}
         names = ", ".join(f"${matrix[level]}$" for level in ("task", "joint") if level in levels) or "active partition"
-        return plan.S, f"S({names}) (SI units)"
+        return plan.S, f"S({names}) (eq 14)"
     if which == "J_g":
         return plan.S_J_g, f"$S(J_g)$ (m$^{{{2 * plan.S_J_g_arms.shape[1]}}}$)"
     if which.startswith("J_g") and which[3:].isdigit():

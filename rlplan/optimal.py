@@ -1266,7 +1266,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - closing)[4]).sum())
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
                   cost=energy, iterations=iteration_count, solve_seconds=sum(r.seconds for r in rounds),
-                  setup_seconds=setup_seconds, constraint_violation=violation, intervals=N, warm_start=warm_label,
+                  setup_seconds=setup_seconds + sum(r.build_seconds for r in rounds), constraint_violation=violation,
+                  intervals=N, warm_start=warm_label,
                   refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times, chosen.P))
     if not chosen.success:
         return OptimalResult(False, status, None, energy=float("nan"), **common)
@@ -1306,6 +1307,8 @@ class _Round:
     pd_omega: float = float("nan")
     #: the shares of the joints' limits the verified plan uses
     limits: tuple[LimitUse, ...] = ()
+    #: the time making this solve's solver took (its NLP's functions, the first time)
+    build_seconds: float = 0.0
     #: the solution's multipliers of the constraints and of the variables' bounds
     lam_g: np.ndarray | None = None
     lam_x: np.ndarray | None = None
@@ -1356,8 +1359,10 @@ def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack
     """One IPOPT solve (within ``max_time`` s, default the options'); a refinement (``refine``)
     after the solve ``previous`` starts from its multipliers too."""
     max_time = options.max_time if max_time is None else max_time
+    building = time.perf_counter()  # the first solver of an NLP's shape makes its functions (5-7 s on III-C)
     solver = _solver(nlp, float(max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
                      float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter, threading.get_ident())
+    building = time.perf_counter() - building
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
     with _interrupts_recorded() as interrupted:
@@ -1370,7 +1375,7 @@ def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack
     return _Round(nlp, P, np.asarray(solution["x"]).ravel(), np.asarray(solution["g"]).ravel(), lbg, ubg,
                   float(solution["f"]), str(stats.get("return_status", "unknown")), bool(stats.get("success", False)),
                   iterations(stats), seconds, lam_g=np.asarray(solution["lam_g"]).ravel(),
-                  lam_x=np.asarray(solution["lam_x"]).ravel())
+                  lam_x=np.asarray(solution["lam_x"]).ravel(), build_seconds=building)
 
 
 def _split(x: np.ndarray, n: int, N: int) -> tuple[np.ndarray, np.ndarray]:

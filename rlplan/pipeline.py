@@ -95,7 +95,7 @@ def summary(run: CaseRun) -> dict:
         "target_velocity_error_m_s": errors["velocity"] if plan.ok else float("nan"),
         "plan_max_omega_base": float(np.abs(plan.qdot[:, 2]).max()),
         "plan_max_residual": float(plan.residual.max()),
-        "min_S": float(plan.S.min()),
+        "min_S": plan.min_S,
         "min_S_J_g": float(plan.S_J_g.min()),
         "min_clearance_m": float(c.minimum),
         "collision_free": bool(c.collision_free),

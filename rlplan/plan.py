@@ -110,6 +110,13 @@ class Plan:
     def ok(self) -> bool:
         return self.status == OK
 
+    @property
+    def min_S(self) -> float:
+        """The lowest singularity index the plan met: over its points and, when it stopped, at
+        the stop (below every point's when the stop is singular)."""
+        lowest = float(self.S.min())
+        return min(lowest, float(self.stop.S)) if self.stop is not None else lowest
+
     def collapsed_arm(self, fraction: float = 0.05) -> tuple[int, float] | None:
         """The arm (index) whose dynamic singularity index S(J_g) ends below ``fraction`` of its
         start value, the lowest such, with that ratio; None when none does. An inaccurate stop

@@ -883,11 +883,20 @@ def _tumbling_object(table, n_arms: int, path="object") -> TumblingObject:
         gt = _check_keys(g, gp, {"name", "position"} | _rotation_keys("frame"), {"position"})
         name = _string(gt.get("name", f"g{k + 1}"), f"{gp}.name")
         grapple.append(_wrapped(lambda: GrapplePoint(name, _vector(gt["position"], f"{gp}.position", 3), _rotation(gt, "frame", gp)), gp))
+    size = _optional_vector(t, "size", path)
+    for k, g in enumerate(grapple):
+        # the capture's NLP would look for a hand inside the box, whose distance rows have no
+        # derivative at its centre (NaN); a face point written to a few decimals is on it
+        if size is not None and all(s_ > 0 for s_ in size) and max(2 * abs(x) / s_ for x, s_ in zip(g.position, size)) < 1 - 1e-4:
+            raise ScenarioError(f"{path}.grapple[{k}].position", f"lies inside the object's box (size {list(size)} m, in its "
+                                                                 "body frame): a grapple frame is on its surface or outside it")
+        if any(np.allclose(g.position, other.position, rtol=0, atol=1e-9) for other in grapple[:k]):
+            raise ScenarioError(f"{path}.grapple[{k}].position", "is another arm's grapple position: each arm needs its own")
     return _wrapped(lambda: TumblingObject(
         _number(t["mass"], f"{path}.mass"), _matrix3(t["inertia"], f"{path}.inertia"), _rate_vector(t, "omega", path), tuple(grapple),
         _quaternion(t.get("attitude_quaternion", [0.0, 0.0, 0.0, 1.0]), f"{path}.attitude_quaternion"),
         _vector(t.get("center", [0.0, 0.0, 0.0]), f"{path}.center", 3), _vector(t.get("velocity", [0.0, 0.0, 0.0]), f"{path}.velocity", 3),
-        _optional_vector(t, "size", path)),
+        size),
         path)
 
 

@@ -167,6 +167,9 @@ def test_info(env, cache_dir):
     assert f"rlplan {__version__}" in result.stdout and "casadi" in result.stdout
     assert f"cache folder: {cache_dir}" in result.stdout
     assert "C compiler:" in result.stdout and "backend: compiled" in result.stdout
+    assert "backend: casadi, as --backend asks" in rlplan(env, "info", "--backend", "casadi").stdout
+    named = rlplan({**env, "CC": "/nonexistent"}, "info").stdout
+    assert "$CC='/nonexistent' does not run" in named and "backend: casadi" in named
 
 
 # ---------------------------------------------------------------- check and bad input

@@ -191,3 +191,13 @@ def test_an_arm_whose_jacobian_collapses_by_the_end_is_named(plans):
     arm, ratio = collapsed.collapsed_arm()
     assert arm == 1 and ratio == pytest.approx(0.01)
     assert collapsed.collapsed_arm(fraction=0.005) is None
+
+
+def test_the_lowest_s_of_a_stopped_plan_is_the_stop_s(plans):
+    """III-C stops singular at 62.098 s: the stop's S is below every output point's, and
+    ``Plan.min_S`` (what ``plan`` and ``reproduce`` print) is it."""
+    _, plan = plans["III-C"]
+    assert plan.stop is not None and plan.stop.S < plan.S.min()
+    assert plan.min_S == plan.stop.S
+    _, done = plans["III-B"]
+    assert done.min_S == done.S.min()

@@ -64,6 +64,10 @@ def _edited(tmp_path, old: str, new: str):
     ("position = [0.0, 0.35, -0.3] }", "position = [0.0, 0.35, -0.3], frame_axis = [1.0, 0.0, 0.0], frame_angle_deg = 90.0, "
      "frame_quaternion = [0.0, 0.0, 0.0, 1.0] }", "object.grapple[1].frame_axis", "not both"),
     ("size = [1.2, 0.8, 0.6]", "size = [1.2, 0.0, 0.6]", "object.size[1]", "positive"),
+    ('{ name = "g1", position = [0.0, -0.35, -0.3] }', '{ name = "g1", position = [0.0, -0.35, -0.2] }',
+     "object.grapple[0].position", "inside the object's box"),
+    ('{ name = "g2", position = [0.0, 0.35, -0.3] }', '{ name = "g2", position = [0.0, -0.35, -0.3] }',
+     "object.grapple[1].position", "another arm's grapple position"),
     ("size = [2.0, 2.0, 2.0]", "size = [2.0, 2.0]", "robot.base.size", "3"),
     ("joints = [0.0, 0.5,", "joints = [0.5,", "start.joints", "14 numbers"),
     ("capture_time = 60.0", "capture_time = 0.0", "capture_time", "positive"),
