@@ -358,6 +358,21 @@ class Generated:
     reused: bool
 
 
+def write_sources(structure: tuple[int, ...] | SpatialStructure, folder: Path) -> tuple[Path, Path]:
+    """The self-contained C99 source and header of ``structure``'s functions, written into
+    ``folder`` together (no compiler needed: to cross-compile them for a flight computer)."""
+    from .results import atomic_write_files
+
+    structure = normalized_structure(structure)
+    tag = structure_tag(structure)
+    folder = Path(folder)
+    with tempfile.TemporaryDirectory() as scratch:
+        generate_sources(build_functions(structure), Path(scratch), tag)
+        files = {folder / f"{tag}{suffix}": (Path(scratch) / f"{tag}{suffix}").read_bytes() for suffix in (".c", ".h")}
+    source, header = atomic_write_files(files)
+    return source, header
+
+
 def generate(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path | None = None, force: bool = False) -> Generated:
     """Generate and compile the C functions of ``structure`` (the ``codegen`` step).
 
@@ -368,7 +383,7 @@ def generate(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path | No
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
     cc = find_compiler()
     if cc is None:
-        raise BuildError(f"{no_compiler_reason()}: code generation needs one")
+        raise BuildError(f"{no_compiler_reason()}: building the library needs one (--sources-only writes the C alone)")
     started = time.perf_counter()
     structure = normalized_structure(structure)
     functions = build_functions(structure)

@@ -19,6 +19,7 @@ shipped scenario's z axes point into the object's face, along the hands' approac
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -591,6 +592,9 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
 
     started = _time.perf_counter()
     r = redundancy(scenario)
+    for part, size in (("the robot's base", scenario.robot.base.size), ("the object", scenario.object.size)):
+        if size is None:  # a URDF robot has no base box: say what is not checked
+            warnings.warn(f"{part} has no size: the links' clearance from it is not constrained or checked", stacklevel=2)
     structure = scenario.robot.structure
     backend = backend or load_backend(structure, prefer="casadi")
     n, k = sum(structure.links), len(structure.links)

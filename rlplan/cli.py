@@ -442,6 +442,15 @@ def cmd_codegen(args) -> int:
 
     structures = [parse_structure(args.structure)] if args.structure is not None else [load_robot(args.scenario).structure]
     out = writable(args.out, folder=True) if args.out else None
+    if args.sources_only:
+        from .backend import write_sources
+
+        if out is None:
+            raise ScenarioError("--sources-only", "needs --out, the folder to write the C source and header into")
+        for structure in structures:
+            source, header = write_sources(structure, out)
+            _print(args, f"{structure}: wrote {source} and {header} (not compiled)")
+        return EXIT_OK
     for structure in structures:
         result = generate(structure, out, force=args.force)
         _print(args, f"{structure}: {'reused' if result.reused else 'built'} {result.folder} in {result.seconds:.2f} s")
@@ -629,6 +638,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--structure", help="links per arm, e.g. 3,3 (instead of --scenario)")
     p.add_argument("--out", help="cache folder (default: see rlplan info)")
     p.add_argument("--force", action="store_true", help="rebuild even when the cache is current")
+    p.add_argument("--sources-only", action="store_true",
+                   help="write the C99 source and header into --out without compiling them (no compiler needed)")
     p.set_defaults(run=cmd_codegen)
     p = sub.add_parser("bench", parents=[common], help="run the benchmarks; print a table and write JSON")
     p.add_argument("--quick", action="store_true", help="few repetitions, to prove the benchmarks work")

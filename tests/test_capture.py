@@ -143,3 +143,19 @@ def test_spatial_energy_is_the_integral_of_the_inverse_dynamics_torques(shipped,
         tau.append(np.asarray(b["inverse_dynamics"](q=q, v=v, phi_ddot=qddot[7:], p=p)["tau"]).ravel())
     expected = np.trapezoid(np.sum(np.square(tau), axis=1), plan.t)
     assert expected > 0 and capture.spatial_energy(b, shipped, plan) == pytest.approx(expected, rel=1e-12)
+
+
+def test_capture_says_when_a_box_it_would_keep_clear_of_has_no_size(shipped, monkeypatch):
+    """A URDF robot has no base box, and an object may be given without a size: the capture
+    cannot keep the links clear of what has no size, and says so before it solves."""
+    class Stop(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(capture, "tumble", stop)  # what comes after the check: end the test there
+    sizeless = dataclasses.replace(shipped, object=dataclasses.replace(shipped.object, size=None))
+    with pytest.warns(UserWarning, match="the object has no size: the links' clearance from it is not constrained"):
+        with pytest.raises(Stop):
+            capture.capture_plan(sizeless)

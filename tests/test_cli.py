@@ -919,3 +919,19 @@ def test_a_csv_writes_zero_without_its_sign():
     from rlplan.cli import _csv_bytes
 
     assert _csv_bytes({"a": np.array([-0.0, -1e-300 * 0, 2.5])}).decode().split() == ["a", "0", "0", "2.5"]
+
+
+def test_codegen_writes_the_c_alone_without_a_compiler(capsys, tmp_path, monkeypatch):
+    """For a flight computer's own compiler: --sources-only writes the source and header (the
+    same functions the library has) with no host compiler at all; without the flag the
+    missing compiler is named, with the flag to use."""
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    result = run_main(capsys, "codegen", "--sources-only", "--out", tmp_path / "c")
+    assert_ok(result)
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["p2_a3_3.c", "p2_a3_3.h"]
+    header = (tmp_path / "c" / "p2_a3_3.h").read_text()
+    assert "int p2_a3_3_inertia(const casadi_real** arg, casadi_real** res" in header and "p2_a3_3_task_rate" in header
+    line = failure_line(run_main(capsys, "codegen", "--out", tmp_path / "cache"), 5)
+    assert "does not run" in line and "--sources-only" in line
+    line = failure_line(run_main(capsys, "codegen", "--sources-only"), 2)
+    assert line.startswith("rlplan: --sources-only: needs --out")
