@@ -369,8 +369,7 @@ def write_sources(structure: tuple[int, ...] | SpatialStructure, folder: Path) -
     with tempfile.TemporaryDirectory() as scratch:
         generate_sources(build_functions(structure), Path(scratch), tag)
         files = {folder / f"{tag}{suffix}": (Path(scratch) / f"{tag}{suffix}").read_bytes() for suffix in (".c", ".h")}
-    source, header = atomic_write_files(files)
-    return source, header
+    return atomic_write_files(files)
 
 
 def generate(structure: tuple[int, ...] | SpatialStructure, cache_dir: Path | None = None, force: bool = False) -> Generated:

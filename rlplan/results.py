@@ -141,13 +141,14 @@ def atomic_write_files(files: dict[Path, bytes]) -> tuple[Path, ...]:
                 if stranded:
                     where = "; ".join(f"{path} (its earlier content is in {old})" if old else str(path)
                                       for path, old in stranded.items())
-                    raise OSError(getattr(failure, "errno", None) or 5, f"could not put back {where}") from failure
+                    raise OSError(getattr(failure, "errno", None) or 5, f"could not put back {where}",
+                                  str(next(iter(stranded)))) from failure
                 raise
             finally:
                 for name in (*temporary.values(), *kept.values()):
                     Path(name).unlink(missing_ok=True)
     except OSError as exc:  # the user's path, not the temporary file's, is what the message must name
-        if exc.filename is None and str(exc.strerror or "").startswith("could not put back"):
+        if exc.filename in {str(p) for p in paths}:
             raise
         raise type(exc)(exc.errno, exc.strerror, str(current)) from None
     return tuple(paths)

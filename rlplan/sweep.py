@@ -475,17 +475,23 @@ def strategy_refusal(name: str, scenario: Scenario) -> ScenarioError | None:
     return None
 
 
-def strategy_problem(name: str, scenario: Scenario, capture: float | None = None) -> ScenarioError | None:
-    """Why strategy ``name`` cannot be planned on ``scenario`` (``strategy_refusal``, or its
-    segments refusing this scenario, e.g. an end out of a moved robot's reach), or None."""
+def planned_strategy(name: str, scenario: Scenario, capture: float | None = None) -> tuple[Scenario | None, ScenarioError | None]:
+    """Strategy ``name``'s scenario on ``scenario`` (``strategy_scenario``), or why it cannot be
+    planned there: ``strategy_refusal``, or its segments refusing this scenario (e.g. an end
+    out of a moved robot's reach)."""
     refusal = strategy_refusal(name, scenario)
     if refusal is not None:
-        return refusal
+        return None, refusal
     try:
-        strategy_scenario(name, scenario, capture)
+        return _strategy_built(name, scenario, capture), None
     except ScenarioError as exc:
-        return ScenarioError("strategy", f"{name} (the paper's {STRATEGY_CASES[name]}) cannot be planned on this scenario: {exc}")
-    return None
+        return None, ScenarioError("strategy", f"{name} (the paper's {STRATEGY_CASES[name]}) cannot be planned on this "
+                                               f"scenario: {exc}")
+
+
+def strategy_problem(name: str, scenario: Scenario, capture: float | None = None) -> ScenarioError | None:
+    """Why strategy ``name`` cannot be planned on ``scenario`` (``planned_strategy``), or None."""
+    return planned_strategy(name, scenario, capture)[1]
 
 
 def auto_start(scenario: Scenario, capture: float | None = None) -> str:
@@ -502,6 +508,10 @@ def strategy_scenario(name: str, scenario: Scenario, capture: float | None = Non
     refusal = strategy_refusal(name, scenario)
     if refusal is not None:
         raise refusal
+    return _strategy_built(name, scenario, capture)
+
+
+def _strategy_built(name: str, scenario: Scenario, capture: float | None) -> Scenario:
     document, label = read_document("paper")
     resolved = resolve_document(document, STRATEGY_CASES[name])
     resolved.setdefault("name", label)
@@ -558,12 +568,12 @@ def _planned(case: Case, previous: dict | None = None) -> tuple[Scenario, Plan |
         except ScenarioError:  # an optimum of another shape (intervals, joints): from C, as on any failure
             pass
     if result is None or not result.success:
-        label = auto_start(scenario, capture)
-        warm = _plan(strategy_scenario("C", scenario, capture), backend) if label == "C" else None
-        again = optimize(scenario, backend, options, warm_start=warm, warm_label=label)
+        strategy, _ = planned_strategy("C", scenario, capture)  # "auto": C where it can be planned, else cold
+        warm = _plan(strategy, backend) if strategy is not None else None
+        again = optimize(scenario, backend, options, warm_start=warm, warm_label="none" if warm is None else "C")
         if result is None or again.success or not result.plan:
             result = again
-            start_name = "from C" if label == "C" else "cold"
+            start_name = "cold" if warm is None else "from C"
             note = ("" if case.after is None else f" ({start_name}: the start from the previous case's optimum failed)"
                     if start is not None else f" ({start_name}: the case before it in the chain has no optimum)")
     status = (result.status if result.plan is not None else result.describe()) + note
