@@ -174,32 +174,54 @@ def capture_errors(x_h: np.ndarray, xdot_h: np.ndarray, pose: np.ndarray, twist:
             "velocity": float(norms(difference[:, :3], axis=1).max()), "angular velocity": float(norms(difference[:, 3:], axis=1).max())}
 
 
-def plan_clearance(plan: Plan, scenario: SpatialScenario, backend: Backend, motion: Tumbling, link_radius: float,
-                   tip_exclusion: float = TIP_EXCLUSION, per_link: int = 31) -> float:
-    """Smallest exact distance (m) of the links' surfaces (``link_radius`` about their axes, each
-    link sampled at ``per_link`` points) from the object's box at each output time and from the
-    base's box (each arm's first link, which starts on it, excepted); the hands' last
-    ``tip_exclusion`` m only from the object's own box, and not at the last point (capture).
-    Negative: a collision. A box without a size is left out."""
+@dataclass(frozen=True)
+class Clearance:
+    """A plan's smallest exact distances (m), negative in a collision: ``links``, the links'
+    surfaces from the object's and the base's boxes (the clearance a capture asks for);
+    ``hands``, the hands' grasping stretches from them (about zero: they come to the grapple
+    points). ``least`` is the smaller."""
+
+    links: float
+    hands: float
+
+    @property
+    def least(self) -> float:
+        return min(self.links, self.hands)
+
+
+def plan_clearances(plan: Plan, scenario: SpatialScenario, backend: Backend, motion: Tumbling, link_radius: float,
+                    tip_exclusion: float = TIP_EXCLUSION, per_link: int = 31) -> Clearance:
+    """The exact distances of ``Clearance`` at each output time: the links' surfaces
+    (``link_radius`` about their axes, each link sampled at ``per_link`` points, the last one
+    short of the hand's last ``tip_exclusion`` m) from the object's box and from the base's
+    (each arm's first link, which starts on it, excepted); the hands' last ``tip_exclusion`` m
+    from the object's box, but not at the last point (capture), and from the base's. A box
+    without a size is left out (inf when both are)."""
     structure = scenario.robot.structure
     base_half, object_half = _half_sizes(scenario)
     fractions = [np.linspace(0.0, 1.0, per_link)] * sum(structure.links)
     columns = sum(structure.links) + len(structure.links)
     flat = np.asarray(backend["chain_points"].map(len(plan.t))(plan.q.T, scenario.robot.parameters()))  # 3 x (columns M)
     R_b = rotation(scenario.q0[3:7])  # a reactionless plan keeps the base attitude
-    worst = np.inf
+    links = hands = np.inf
     for j, time_ in enumerate(plan.t):
         body, hand, first = link_points(flat[:, j * columns : (j + 1) * columns], structure, tip_exclusion, fractions, fractions[0])
         body, hand = np.stack(body), np.stack(hand)
         if object_half is not None:
             R_o, c = motion.rotation(time_), motion.center(time_)
-            worst = min(worst, box_signed_distance(body, c, R_o, object_half).min() - link_radius)
+            links = min(links, box_signed_distance(body, c, R_o, object_half).min() - link_radius)
             if j < len(plan.t) - 1:
-                worst = min(worst, box_signed_distance(hand, c, R_o, object_half).min())
+                hands = min(hands, box_signed_distance(hand, c, R_o, object_half).min())
         if base_half is not None:
-            points = np.vstack([body[~first], hand])
-            worst = min(worst, box_signed_distance(points, plan.q[j, 0:3], R_b, base_half).min() - link_radius)
-    return float(worst)
+            links = min(links, box_signed_distance(body[~first], plan.q[j, 0:3], R_b, base_half).min() - link_radius)
+            hands = min(hands, box_signed_distance(hand, plan.q[j, 0:3], R_b, base_half).min() - link_radius)
+    return Clearance(float(links), float(hands))
+
+
+def plan_clearance(plan: Plan, scenario: SpatialScenario, backend: Backend, motion: Tumbling, link_radius: float,
+                   tip_exclusion: float = TIP_EXCLUSION, per_link: int = 31) -> float:
+    """The smaller of ``plan_clearances``: negative when anything collides."""
+    return plan_clearances(plan, scenario, backend, motion, link_radius, tip_exclusion, per_link).least
 
 
 def _placement(scenario: SpatialScenario):
@@ -326,7 +348,8 @@ class CaptureResult:
     (N^2 m^2 s); capture_error : {row: largest over the arms} at T of the verified plan (m, rad,
     m/s, rad/s); min_clearance : m (``plan_clearance``); min_S : S(H̃_bm) along it relative to
     the start; IPOPT's status, iterations and times; binding : the violated constraint groups
-    when it failed; redundancy : the counts the capture works with.
+    when it failed; redundancy : the counts the capture works with; clearance : the links'
+    and the hands' apart (``plan_clearances``), and clearance_asked the options' (m).
     """
 
     success: bool
@@ -348,12 +371,20 @@ class CaptureResult:
     #: the solves, in order: {objective, status, iterations, seconds, energy (the NLP's quadrature
     #: of ∫ τᵀτ dt at that solve's optimum, with the energy objective)}
     stages: tuple = ()
+    clearance: Clearance | None = None
+    clearance_asked: float = float("nan")
+
+    def _clearance_text(self) -> str:
+        if self.clearance is None:
+            return f"clearance {formatted(self.min_clearance, '{:.3f}')} m"
+        return (f"clearance of the links {formatted(self.clearance.links, '{:.3f}')} m ({self.clearance_asked:g} m asked), "
+                f"of the hands {formatted(self.clearance.hands, '{:.3f}')} m")
 
     def describe(self) -> str:
         if self.success or self.plan is not None:
             errors = ", ".join(f"{name} {value:.1e}" for name, value in self.capture_error.items())
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in {self.solve_seconds:.1f} s "
-                    f"({self.intervals} intervals), min S {self.min_S:.3g} of its start value, clearance {formatted(self.min_clearance, '{:.3f}')} m; "
+                    f"({self.intervals} intervals), min S {self.min_S:.3g} of its start value, {self._clearance_text()}; "
                     f"capture errors {errors}")
         worst = "; ".join(f"{name} by {worst:.3g} at {where}" for name, worst, where in self.binding[:4]) or "none identified"
         return f"{self.status} after {self.iterations} iterations; binding constraints: {worst}"
@@ -368,13 +399,47 @@ ENERGY_SMOOTHING = 1e-3
 
 #: the p of the hands' box rows (``_box_norm``)
 HAND_NORM = 40
+#: the p of the links' box rows (``_box_norm``, ``inflated_half``)
+LINK_NORM = 20
 
 
-def _box_norm(rel, half, p: int = 12):
+def _box_norm(rel, half, p: int = LINK_NORM):
     """|rel / half|_p per column (box frame): >= 1 outside the p-norm ball, which sits inside the
-    box and falls short of its corners by 1 - 3^(-1/p) of the half size (9 % for p = 12); the
-    inflation by link_radius + clearance covers that on the shipped object and base."""
+    box of those half sizes and falls short of its corners by 1 - 3^(-1/p) of them (5 % for
+    p = 20); ``inflated_half`` sizes the ball so that this costs no clearance."""
     return ca.sum1((rel / half) ** p) ** (1.0 / p)
+
+
+#: directions (unit, first octant) on which ``inflated_half`` checks a grown box's corner
+_OCTANT = np.array([[np.sin(a) * np.cos(b), np.sin(a) * np.sin(b), np.cos(a)]
+                    for a in np.linspace(0.0, np.pi / 2, 91) for b in np.linspace(0.0, np.pi / 2, 91)])
+
+
+def inflated_half(half: np.ndarray, clearance: float, spacing: float, p: int = LINK_NORM) -> np.ndarray:
+    """Half sizes of the p-norm ball (``_box_norm``) outside which the NLP keeps a link's
+    points, so that the whole link, not only its points, stays ``clearance`` m from the box of
+    half sizes ``half``:
+    - between two points ``spacing`` m apart, each d from a convex set, a segment comes no
+      nearer than sqrt(d² - spacing²/4) (|x - y|² is a parabola along it), so the points keep
+      d = sqrt(clearance² + spacing²/4);
+    - the ball must hold the box grown by d all round. It reaches half + d along the axes but
+      falls short at the corners, where |x / H|_p is largest (it grows with each coordinate):
+      H = half + d + e, with e found by bisection on the corner's sphere (8,281 directions; the
+      0.1 mm added covers the directions between them, a second-order error of about 1e-5 m).
+    Measured on the shipped plan before this (d = clearance, e = 0, p = 12): the links came
+    0.034 m from the object against the 0.05 m asked, the loss of the samples' spacing and of
+    the corners together."""
+    half = np.asarray(half, dtype=float)
+    d = float(np.hypot(clearance, spacing / 2))
+    corner = half + d * _OCTANT
+    lo, hi = 0.0, (half.max() + d) * (3 ** (1 / p) - 1)  # enough: |x / H|_p <= 3^(1/p) max_i |x_i| / H_i
+    for _ in range(50):
+        e = 0.5 * (lo + hi)
+        if (np.abs(corner / (half + d + e)) ** p).sum(axis=1).max() <= 1.0:
+            hi = e
+        else:
+            lo = e
+    return half + d + hi + 1e-4
 
 
 def _spaced_fractions(robot, tip_exclusion: float) -> list[np.ndarray]:
@@ -464,13 +529,13 @@ def _transcription(scenario: SpatialScenario, options: CaptureOptions, h: float,
     if object_half is not None:
         # the hand comes to the face itself, near its edges, where a 12-norm is outside the box
         # 5 mm inside it (seen): its rows take a 40-norm, within 3 % of the box at its edges
-        margins += [(_box_norm(R_o.T @ (body - center), object_half + inflate) - 1).T,
+        margins += [(_box_norm(R_o.T @ (body - center), inflated_half(object_half, inflate, SAMPLE_SPACING)) - 1).T,
                     (_box_norm(R_o.T @ (hand - center), object_half, HAND_NORM) - 1).T]
         names += ["object clearance"] * body.shape[1] + ["object clearance (hand)"] * hand.shape[1]
     if base_half is not None:
         keep = [i for i in range(body.shape[1]) if not first[i]]
         rel = ca.DM(rotation(scenario.q0[3:7])).T @ (ca.horzcat(body[:, keep], hand) - q[0:3])
-        margins.append((_box_norm(rel, base_half + inflate) - 1).T)
+        margins.append((_box_norm(rel, inflated_half(base_half, inflate, SAMPLE_SPACING)) - 1).T)
         names += ["base clearance"] * rel.shape[1]
     node = ca.Function("capture_node", [phi, center, R_o], [ca.vertcat(*margins)], {"cse": True})
 
@@ -592,9 +657,10 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
 
     started = _time.perf_counter()
     r = redundancy(scenario)
-    for part, size in (("the robot's base", scenario.robot.base.size), ("the object", scenario.object.size)):
-        if size is None:  # a URDF robot has no base box: say what is not checked
-            warnings.warn(f"{part} has no size: the links' clearance from it is not constrained or checked", stacklevel=2)
+    for part, size, key in (("the robot's base", scenario.robot.base.size, "robot.base_size (a URDF robot) or robot.base.size"),
+                            ("the object", scenario.object.size, "object.size")):
+        if size is None:  # say what is not checked
+            warnings.warn(f"{part} has no size: the links' clearance from it is not constrained or checked (give {key})", stacklevel=2)
     structure = scenario.robot.structure
     backend = backend or load_backend(structure, prefer="casadi")
     n, k = sum(structure.links), len(structure.links)
@@ -729,10 +795,11 @@ def capture_plan(scenario: SpatialScenario, backend: Backend | None = None, opti
         return CaptureResult(False, f"{status}, but the verified plan is {plan.status}", plan, float("nan"), {}, float("nan"),
                              float(plan.S.min() / plan.S[0]), binding=(), **common)
     errors = capture_errors(plan.x_h[-1], plan.xdot_h[-1], *target, k)
-    clearance = plan_clearance(plan, scenario, backend, motion, options.link_radius, options.tip_exclusion)
-    ok = clearance >= 0.0
+    clearance = plan_clearances(plan, scenario, backend, motion, options.link_radius, options.tip_exclusion)
+    ok = clearance.least >= 0.0
     return CaptureResult(ok, status if ok else f"{status}, but the verified plan collides", plan, spatial_energy(backend, scenario, plan),
-                         errors, clearance, float(plan.S.min() / plan.S[0]), binding=(), **common)
+                         errors, clearance.least, float(plan.S.min() / plan.S[0]), binding=(), clearance=clearance,
+                         clearance_asked=options.clearance, **common)
 
 
 def _capture_residual(x_h: np.ndarray, xdot_h: np.ndarray, target, h: float, arms: int) -> np.ndarray:
@@ -826,6 +893,7 @@ def capture_cli(args, make_backend, failure, exit_infeasible: int, out) -> int:
     metadata = {"scenario": scenario.name, "scenario_hash": scenario.hash, "backend": backend.kind}
     save_plan(result.plan, out / f"{file_stem(scenario.name)}-capture.npz", {**metadata, "capture": {
         "energy": result.energy, "capture_error": result.capture_error, "min_clearance": result.min_clearance,
+        **({} if result.clearance is None else {"link_clearance": result.clearance.links, "hand_clearance": result.clearance.hands}),
         "iterations": result.iterations, "solve_seconds": result.solve_seconds, "intervals": result.intervals,
         "stages": list(result.stages)}})
     sim = simulate_plan(backend, scenario.robot.parameters(), result.plan, SimulationOptions(law=args.law))

@@ -203,11 +203,28 @@ def plot_momentum(sim: Simulation, ax=None) -> Figure:
     return fig
 
 
+#: the matrix whose S (eq 14) a segment of each level watches
+LEVEL_MATRIX = {"task": r"\tilde{H}_{bh}^d", "joint": r"\tilde{H}_{bm}^d"}
+
+
+def _label_levels(ax, plan: Plan) -> None:
+    """Each segment's level and the matrix its S is of, at the top of the axes, when the plan
+    changes level (fig 22: IV-C's S is of H̃_bh^d on its task-level segments and of H̃_bm^d on
+    its joint-level one, and the curve jumps where the matrix changes)."""
+    if len({record.level for record in plan.segments}) < 2:
+        return
+    for i, record in enumerate(plan.segments):
+        end = min(record.t1, plan.t[-1])
+        if end <= record.t0:
+            continue
+        ax.text(0.5 * (record.t0 + end), 0.98, f"{record.level}: ${LEVEL_MATRIX[record.level]}$", transform=ax.get_xaxis_transform(),
+                ha="center", va="top", fontsize=8, color="0.3", gid=f"level-{i + 1}")
+
+
 def _singularity_series(plan: Plan, which: str) -> tuple[np.ndarray, str]:
     if which == "S":
         levels = {record.level for record in plan.segments}
-        matrix = {"task": r"\tilde{H}_{bh}^d", "joint": r"\tilde{H}_{bm}^d"}
-        names = ", ".join(f"${matrix[level]}$" for level in ("task", "joint") if level in levels) or "active partition"
+        names = ", ".join(f"${LEVEL_MATRIX[level]}$" for level in ("task", "joint") if level in levels) or "active partition"
         return plan.S, f"S({names}) (eq 14)"
     if which == "J_g":
         return plan.S_J_g, f"$S(J_g)$ (m$^{{{2 * plan.S_J_g_arms.shape[1]}}}$)"
@@ -225,6 +242,8 @@ def plot_singularity(plan: Plan, ax=None, which: str = "S") -> Figure:
     fig, ax = _new_axes(ax)
     ax.plot(plan.t, values, color="k", linewidth=1.2, gid=f"S-{which}")
     _mark_segments(ax, plan)
+    if which == "S":
+        _label_levels(ax, plan)
     if plan.stop is not None:
         stop = plan.stop
         ax.axvline(stop.time, color="tab:red", linestyle="--", linewidth=1.2, gid="stop",

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import itertools
 import json
 import math
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -290,8 +291,10 @@ def _rotation_keys(prefix: str) -> set[str]:
 
 
 def _spatial_robot(table, path: str, folder: Path | None) -> SpatialRobot:
-    """``kind = "spatial"``: either ``urdf = FILE`` (with optional ``tips``) or base and arms tables."""
-    t = _check_keys(table, path, {"kind", "urdf", "tips", "base", "arms"})
+    """``kind = "spatial"``: either ``urdf = FILE`` (with optional ``tips``, and ``base_size``:
+    the edge lengths of the base's box, centred on the base's composite CoM along the root
+    link's axes, as ``[robot.base] size`` gives them) or base and arms tables."""
+    t = _check_keys(table, path, {"kind", "urdf", "tips", "base_size", "base", "arms"})
     if ("urdf" in t) == ("base" in t or "arms" in t):
         raise ScenarioError(path, "a spatial robot is either urdf = FILE or [robot.base] and [[robot.arms]] tables, exactly one")
     if "urdf" in t:
@@ -301,9 +304,17 @@ def _spatial_robot(table, path: str, folder: Path | None) -> SpatialRobot:
                 raise ScenarioError(f"{path}.tips", "must be a non-empty list of link names")
             tips = [_string(x, f"{path}.tips[{i}]") for i, x in enumerate(t["tips"])]
         file = Path(_string(t["urdf"], f"{path}.urdf"))
-        return load_urdf(file if file.is_absolute() or folder is None else folder / file, tips).robot
-    if "tips" in t:
-        raise ScenarioError(f"{path}.tips", "belongs to a urdf robot")
+        robot = load_urdf(file if file.is_absolute() or folder is None else folder / file, tips).robot
+        if "base_size" not in t:
+            return robot
+        try:
+            base = replace(robot.base, size=_vector(t["base_size"], f"{path}.base_size", 3))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{path}.base_size", exc.reason) from None
+        return replace(robot, base=base)
+    for key in ("tips", "base_size"):
+        if key in t:
+            raise ScenarioError(f"{path}.{key}", "belongs to a urdf robot" + (" ([robot.base] size gives the box here)" if key == "base_size" else ""))
     for key in ("base", "arms"):
         if key not in t:
             raise ScenarioError(f"{path}.{key}", "is required")
@@ -761,12 +772,9 @@ def _check_reach(robot: Robot, base_pose, targets) -> None:
     the base's, |Δρ_i| ≤ 2 × its distance along the arm from the mount). A point beyond that
     cannot be reached by any plan."""
     total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
-    travel = 0.0
-    for arm in robot.arms:
-        along = 0.0
-        for link in arm.links:
-            travel += 2 * link.mass * (along + link.com) / total
-            along += link.length
+    travel = _largest_travel(total, [[(link.mass, along + link.com) for link, along in
+                                      zip(arm.links, itertools.accumulate((l.length for l in arm.links), initial=0.0))]
+                                     for arm in robot.arms])
     x, y, theta = base_pose
     for where, k, (px, py) in targets:
         arm = robot.arms[k]
@@ -777,6 +785,35 @@ def _check_reach(robot: Robot, base_pose, targets) -> None:
         if distance > reach + travel:
             raise ScenarioError(where, f"is {distance:.3g} m from arm {k + 1}'s mount at the start: beyond its reach "
                                        f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
+
+
+def _largest_travel(total_mass: float, arms) -> float:
+    """m, the most the base can move with the system's centre of mass held (``_check_reach``):
+    Σ 2 m_i r_i / M over every link i, r_i its centre of mass's distance along the arm from
+    the mount (``arms``: per arm, the links' (m_i, r_i))."""
+    return sum(2 * mass * distance / total_mass for arm in arms for mass, distance in arm)
+
+
+def _check_spatial_reach(robot: SpatialRobot, q0: np.ndarray, obj: TumblingObject, capture_time: float) -> None:
+    """Each grapple point within its arm's reach of where the mount can be at the capture
+    time, as ``_check_reach``. The point is c + v T + R(T) g; without integrating the tumble,
+    |c + v T - mount| - |g| is its nearest possible distance, so a point refused here is out
+    of reach however the object turns."""
+    norm = lambda v: float(np.linalg.norm(v))
+    total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
+    chains = [list(itertools.accumulate((norm(link.offset) for link in arm.links), initial=0.0)) for arm in robot.arms]
+    travel = _largest_travel(total, [[(link.mass, along + norm(link.com)) for link, along in zip(arm.links, chain[1:])]
+                                     for arm, chain in zip(robot.arms, chains)])
+    R_b = np.asarray(rotation_matrix(q0[3:7]), dtype=float)
+    moved = np.asarray(obj.center) + capture_time * np.asarray(obj.velocity)
+    for k, (arm, chain) in enumerate(zip(robot.arms, chains)):
+        mount = q0[:3] + R_b @ np.asarray(arm.mount)
+        nearest = norm(moved - mount) - norm(obj.grapple[k].position)
+        reach = chain[-1] + norm(arm.tip)
+        if nearest > reach + travel:
+            raise ScenarioError(f"object.grapple[{k}].position", f"is at least {nearest:.3g} m from arm {k + 1}'s mount at the "
+                                                                 f"capture time: beyond its reach ({reach:.3g} m) and the base's "
+                                                                 f"largest travel ({travel:.2g} m)")
 
 
 def _hand_targets(segments, arms: int):
@@ -926,8 +963,9 @@ def load_spatial_scenario(reference: str | Path, overrides: tuple[str, ...] = ()
     capture_time = _number(t["capture_time"], "capture_time")
     if capture_time <= 0:
         raise ScenarioError("capture_time", f"must be positive, got {capture_time}")
+    obj, q0 = _tumbling_object(t["object"], len(robot.arms)), _spatial_start(t["start"], robot)
+    _check_spatial_reach(robot, q0, obj, capture_time)
     return SpatialScenario(
         name=_string(t["name"], "name"), description=_string(t.get("description", ""), "description"), robot=robot,
-        object=_tumbling_object(t["object"], len(robot.arms)), q0=_spatial_start(t["start"], robot), capture_time=capture_time,
-        resolved=resolved, hash=scenario_hash(resolved),
+        object=obj, q0=q0, capture_time=capture_time, resolved=resolved, hash=scenario_hash(resolved),
     )

@@ -98,6 +98,8 @@ RESULT_COLUMNS = ("strategy", "success", "status", "stop_reason", "stop_time_s",
 RESULTS_NAME, TABLE_NAME, OPTIMA_NAME = "results.csv", "table.csv", "optima"
 #: what study a sweep folder holds (its base scenario and axes) and every strategy run into it
 MANIFEST_NAME = "sweep.json"
+#: the file a running sweep holds locked in its folder (``_folder_lock``)
+LOCK_NAME = ".sweep.lock"
 SWEEP_KEYS = {"base", "strategies", "simulate", "seed", "axes", "chain"}
 SOURCES = ("values", "grid", "random")
 #: grid values are rounded to this many significant digits, so that linspace's rounding
@@ -748,6 +750,41 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    with _folder_lock(out_dir):
+        return _run_sweep(sweep, out_dir, executor, workers, progress)
+
+
+@contextlib.contextmanager
+def _folder_lock(out_dir: Path):
+    """Hold ``out_dir``'s lock file for a run, or refuse a second run into the folder while one
+    holds it: both would plan the same pending cases, append the same rows and rewrite
+    ``sweep.json`` over each other. The lock is the operating system's (``flock``), so a run
+    that is killed releases it; where ``fcntl`` is missing (Windows) the folder is not locked."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on the platforms CI runs
+        yield
+        return
+    with open(out_dir / LOCK_NAME, "a+", encoding="utf-8") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise RlplanError(f"{out_dir}: another sweep ({holder}) is running into this folder; wait for it to end, "
+                              f"or give this one a folder of its own") from None
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"process {os.getpid()}")
+            handle.flush()
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _run_sweep(sweep: Sweep, out_dir: Path, executor: Executor | None, workers: int, progress: bool) -> SweepRun:
+    """``run_sweep`` in a folder it holds locked."""
     results, columns = out_dir / RESULTS_NAME, sweep.columns
     done = read_results(results, columns)  # a folder of other columns is refused here, before it is claimed
     strategies = _claim_folder(out_dir, sweep, done)

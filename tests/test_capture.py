@@ -32,6 +32,34 @@ def test_six_joint_arms_cannot_capture_every_twist_reactionlessly(shipped):
         capture.redundancy(_with_arms(shipped, 5))
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_link_whose_points_keep_outside_the_inflated_ball_keeps_its_clearance(seed):
+    """The NLP keeps a link's points, at most ``spacing`` apart, outside the p-norm ball of
+    ``inflated_half``; then every point of the link between them is at least ``clearance`` from
+    the box, corners included (with the ball of half + clearance, as before, the shipped plan's
+    links came 0.034 m from the object against 0.05 m). And the ball is no bigger than that
+    needs: it reaches the grown box's corner sphere."""
+    rng = np.random.default_rng(seed)
+    half, clearance, spacing = rng.uniform(0.05, 2.0, 3), rng.uniform(0.01, 0.3), rng.uniform(0.02, 0.2)
+    H = capture.inflated_half(half, clearance, spacing)
+    p = capture.LINK_NORM
+    directions = rng.normal(size=(20000, 3))
+    surface = directions / ((np.abs(directions / H) ** p).sum(axis=1) ** (1 / p))[:, None]  # on the ball: |x / H|_p = 1
+    d = np.hypot(clearance, spacing / 2)
+    box = lambda x: capture.box_signed_distance(x, np.zeros(3), np.eye(3), half)
+    assert box(surface).min() >= d - 1e-9
+    # segments between points on the ball at most ``spacing`` apart: their middles come nearest
+    near = surface + rng.normal(size=surface.shape) * spacing / 3
+    near /= ((np.abs(near / H) ** p).sum(axis=1) ** (1 / p))[:, None]
+    pairs = np.linalg.norm(near - surface, axis=1) <= spacing
+    along = np.linspace(0.0, 1.0, 21)
+    points = surface[pairs, None, :] + along[None, :, None] * (near[pairs] - surface[pairs])[:, None, :]
+    assert pairs.sum() > 1000 and box(points.reshape(-1, 3)).min() >= clearance - 1e-9
+    # tight: some point of the grown box's corner sphere lies within 0.2 mm of the ball's surface
+    octant = np.abs(directions) / np.linalg.norm(directions, axis=1)[:, None]
+    assert ((np.abs((half + d * octant) / H) ** p).sum(axis=1) ** (1 / p)).max() >= 1 - 2e-4 / H.min()
+
+
 def test_box_signed_distance_matches_a_brute_force_distance():
     rng = np.random.default_rng(3)
     half = np.array([0.6, 0.4, 0.3])

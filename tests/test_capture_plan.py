@@ -36,6 +36,21 @@ def test_the_capture_is_planned_and_verified(result):
     assert result.redundancy.twist_codimension == 1 and result.min_S >= 0.1
 
 
+def test_the_links_keep_the_clearance_asked_and_the_summary_gives_links_and_hands_apart(result, shipped, spatial_backend):
+    """Measured exactly on the verified plan (31 points a link, every 10 ms): the links' surfaces
+    stay the 0.05 m asked from the object and the base (0.058 m measured; 0.034 m before the
+    NLP's rows allowed for the points' spacing and the p-norm's corners), while the hands come to
+    their grapple points (about 0). The summary says both: one number, the hands', read as if
+    the links touched."""
+    asked = capture.CaptureOptions().clearance
+    assert result.clearance.links >= asked and result.clearance_asked == asked
+    assert 0.0 <= result.clearance.hands < 1e-3 and result.min_clearance == result.clearance.least
+    motion = tumble(shipped.object, shipped.capture_time)
+    assert capture.plan_clearances(result.plan, shipped, spatial_backend, motion, 0.06) == result.clearance
+    text = result.describe()
+    assert f"clearance of the links {result.clearance.links:.3f} m (0.05 m asked), of the hands 0.000 m" in text
+
+
 def test_every_hand_is_on_its_grapple_frame_with_its_twist_at_the_capture_time(result, shipped):
     plan = result.plan
     assert plan.t[-1] == pytest.approx(shipped.capture_time, abs=1e-12)
@@ -96,8 +111,8 @@ def test_the_status_says_when_the_energy_stage_failed_and_the_smooth_optimum_sta
 def test_the_nlp_torques_agree_with_the_inverse_dynamics_of_the_verified_plan(result):
     """The NLP's ∫ τᵀτ dt (3 Gauss-Legendre points on each of 8 intervals, τ from the path's own
     phi_ddot) against the trapezoid of the exact inverse dynamics on the verified plan's 10 ms
-    grid, whose last two nodes the closing Gauss-Newton moved: measured 0.0394 against 0.0414,
-    5 % apart; the test allows 10 %."""
+    grid, whose last two nodes the closing Gauss-Newton moved: measured 0.0422 against 0.0448
+    (2026-12-24), 6 % apart; the test allows 10 %."""
     assert abs(result.energy - result.stages[-1]["energy"]) <= 0.1 * result.energy
 
 

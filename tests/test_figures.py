@@ -144,6 +144,21 @@ def test_singularity_marks_the_III_C_stop(case_run):
     assert not [line for line in done.axes[0].get_lines() if line.get_gid() == "stop"]
 
 
+def test_fig_22_names_the_matrix_of_each_level(case_run):
+    """IV-C's S is of H̃_bh^d on its task-level segments and of H̃_bm^d on its joint-level one:
+    each segment is labelled with its level, over its own time span; a plan of one level is not."""
+    plan = case_run("IV-C").plan
+    assert [r.level for r in plan.segments] == ["task", "joint", "task"]
+    labels = {t.get_gid(): t for t in plot_singularity(plan).axes[0].texts}
+    assert sorted(labels) == ["level-1", "level-2", "level-3"]
+    for i, record in enumerate(plan.segments):
+        text = labels[f"level-{i + 1}"]
+        assert record.t0 < text.get_position()[0] < record.t1
+        assert text.get_text().startswith(record.level) and ("bh" if record.level == "task" else "bm") in text.get_text()
+    assert not plot_singularity(case_run("III-B").plan).axes[0].texts
+    assert not plot_singularity(plan, which="J_g1").axes[0].texts  # S(J_g) is the same matrix on every segment
+
+
 def test_singularity_series_and_bad_choices(case_run):
     plan = case_run("IV-B").plan
     for which, expected in (("S", plan.S), ("J_g", plan.S_J_g), ("J_g1", plan.S_J_g_arms[:, 0]),

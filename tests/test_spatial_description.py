@@ -252,6 +252,24 @@ def test_urdf_and_toml_descriptions_of_one_robot_agree(tmp_path):
     np.testing.assert_allclose(from_urdf.parameters(), from_toml.parameters(), rtol=0, atol=1e-15)
 
 
+def test_a_urdf_robot_takes_its_base_box_from_the_scenario(tmp_path):
+    """URDF gives no base box rlplan can use (its collision boxes have frames of their own), so
+    ``base_size`` gives it, as ``[robot.base] size`` does; wrong values name that key."""
+    write(tmp_path, "two_arms.urdf", URDF)
+    header = '[robot]\nkind = "spatial"\nurdf = "two_arms.urdf"\n'
+    boxed = load_robot(write(tmp_path, "boxed.toml", header + "base_size = [1.2, 1.0, 0.8]\n"))
+    assert boxed.base.size == (1.2, 1.0, 0.8)
+    assert load_robot(write(tmp_path, "bare.toml", header)).base.size is None
+    assert_same_model(boxed, load_robot(write(tmp_path, "bare2.toml", header)), seeds=range(1))
+    for value, reason in (("[1.2, 1.0]", "3 numbers"), ("[1.2, -1.0, 0.8]", "positive")):
+        with pytest.raises(ScenarioError) as info:
+            load_robot(write(tmp_path, "bad.toml", header + f"base_size = {value}\n"))
+        assert info.value.field == "robot.base_size" and reason in info.value.reason, (info.value.field, info.value.reason)
+    with pytest.raises(ScenarioError) as info:
+        load_robot(write(tmp_path, "by_hand.toml", _toml('kind = "spatial"', 'kind = "spatial"\nbase_size = [1.0, 1.0, 1.0]')))
+    assert info.value.field == "robot.base_size" and "[robot.base] size" in info.value.reason
+
+
 # ---------------------------------------------------------------- errors name the field and the reason
 
 

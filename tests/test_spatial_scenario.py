@@ -3,6 +3,8 @@ and the errors of the spatial scenario reader."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -77,6 +79,21 @@ def test_spatial_scenario_errors_name_the_field(tmp_path, old, new, field, reaso
     with pytest.raises(ScenarioError) as info:
         load_spatial_scenario(_edited(tmp_path, old, new))
     assert info.value.field == field and reason in info.value.reason, (info.value.field, info.value.reason)
+
+
+def test_a_grapple_point_out_of_reach_at_the_capture_time_is_refused_when_read():
+    """The base moves reactionlessly but keeps the centre of mass: a grapple point farther from
+    its arm's mount than the arm's reach and the base's largest travel cannot be captured
+    (before, one 50 m away passed ``check`` and the capture refused it after 8 s). The shipped
+    object, 2 m out, is within reach; 3 m out, or drifting 6 m by the capture time, it is not."""
+    load_spatial_scenario("spatial")
+    for override in ("object.center=[50.0, 0.0, 0.0]", "object.center=[3.0, 0.0, 0.0]", "object.velocity=[0.0, 0.1, 0.0]"):
+        with pytest.raises(ScenarioError) as info:
+            load_spatial_scenario("spatial", overrides=(override,))
+        assert info.value.field == "object.grapple[0].position", info.value
+        numbers = [float(x) for x in re.findall(r"(\d+\.?\d*) m", info.value.reason)]
+        nearest, reach, travel = numbers
+        assert "beyond its reach" in info.value.reason and nearest > reach + travel and reach == pytest.approx(1.55, abs=0.005)
 
 
 def test_the_planar_pipeline_refuses_the_shipped_spatial_scenario_by_its_kind():

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import csv
 import math
+import os
+import subprocess
+import sys
 import tomllib
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from importlib import resources
@@ -15,6 +18,7 @@ import pytest
 
 from rlplan.cli import main
 from rlplan.errors import ResultFileError, RlplanError, ScenarioError
+from rlplan import sweep as sweep_module
 from rlplan.optimal import strategy_plan
 from rlplan.planner import plan_segments
 from rlplan.scenario import load_scenario, toml_literal
@@ -329,6 +333,28 @@ def test_a_capture_time_axis_scales_the_optimal_final_window_with_the_segments()
 @pytest.mark.parametrize("value", [True, 'a "quoted" word', 3, 0.1, float("inf"), [2], {"1": 0.25}, {}, {"a b": [1, {"x": 2.5}]}])
 def test_values_are_written_as_toml_that_reads_back(value):
     assert tomllib.loads(f"v = {toml_literal(value)}")["v"] == value
+
+
+def test_a_second_run_into_a_running_sweeps_folder_is_refused_until_the_first_ends(tmp_path):
+    """While one run holds a folder, a second is refused before it plans anything (both would
+    plan the same cases and append the same rows); a holder that is killed releases it."""
+    executor = CountingExecutor()
+    with sweep_module._folder_lock(tmp_path):
+        with pytest.raises(RlplanError, match=f"another sweep \\(process {os.getpid()}\\) is running into this folder"):
+            run_sweep(sweep_of(TINY), tmp_path, executor=executor, progress=False)
+    assert not executor.submitted and not (tmp_path / RESULTS_NAME).exists()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom pathlib import Path\nfrom rlplan.sweep import _folder_lock\n"
+                               "with _folder_lock(Path(sys.argv[1])):\n    print('held', flush=True)\n    time.sleep(600)\n", str(tmp_path)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RlplanError, match=f"process {holder.pid}"):
+            run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    run = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
+    assert len(executor.submitted) == 4 and len(run.rows) == 4
 
 
 def test_results_of_another_sweep_are_refused(tiny_run, tmp_path):
