@@ -266,7 +266,10 @@ def plot_torques(sim: Simulation, ax=None, arm: int = 0, structure: Sequence[int
     fig, ax = _new_axes(ax)
     joints = slices[arm]
     for j in range(joints.start, joints.stop):
-        ax.plot(sim.t, sim.tau[:, j], gid=f"tau{j + 1}", label=rf"$\tau_{{{j + 1}}}$")
+        # the robot's joint number, as in the simulation's CSV (tau8_Nm); beyond the first arm
+        # also the arm's own, which a reader of "arm 2" looks for
+        own = f" (joint {j - joints.start + 1})" if joints.start else ""
+        ax.plot(sim.t, sim.tau[:, j], gid=f"tau{j + 1}", label=rf"$\tau_{{{j + 1}}}${own}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"arm {arm + 1} joint torque (N m)")
     ax.grid(True, alpha=0.3)

@@ -174,8 +174,11 @@ def test_torques_and_rates_plot_the_simulation(case_run):
     fig = plot_torques(sim, arm=0)
     for j in range(3):
         np.testing.assert_array_equal(_line(fig, f"tau{j + 1}").get_ydata(), sim.tau[:, j])
+    assert [line.get_label() for line in fig.axes[0].get_lines()] == [r"$\tau_{1}$", r"$\tau_{2}$", r"$\tau_{3}$"]
     fig = plot_torques(sim, arm=1)
     np.testing.assert_array_equal(_line(fig, "tau4").get_ydata(), sim.tau[:, 3])
+    # the second arm's joints by the robot's numbers (the CSV's tau4_Nm) and the arm's own
+    assert [line.get_label() for line in fig.axes[0].get_lines()] == [rf"$\tau_{{{j + 4}}}$ (joint {j + 1})" for j in range(3)]
     with pytest.raises(ValueError, match="arm index"):
         plot_torques(sim, arm=2)
     np.testing.assert_array_equal(_line(plot_base_rate(sim), "base-rate").get_ydata(), sim.v[:, 2])
