@@ -177,7 +177,9 @@ def plot_ee_velocity(sim_or_plan: Simulation | Plan, ax=None) -> Figure:
     ax.set_xlabel("time (s)")
     ax.set_ylabel("end-effector velocity (m/s)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8, ncol=2)
+    # a simulation's velocities miss the plan's at capture by its tracking error: say which it is
+    ax.legend(loc="best", fontsize=8, ncol=2, title="plan" if isinstance(data, Plan) else f"simulation ({data.law})",
+              title_fontsize=8)
     return fig
 
 
@@ -302,8 +304,21 @@ class PaperFigure:
             fig = plot_singularity(run.plan, ax=ax, **kwargs)
         else:
             fig = self.function(run.sim, ax=ax, **kwargs)
+            if self.function is not plot_momentum:  # its change is of the whole motion
+                _mark_plan(fig.axes[0] if ax is None else ax, run.plan)
         fig.suptitle(f"Fig. {self.number}: {self.title}", fontsize=10)
         return fig
+
+
+def _mark_plan(ax, plan: Plan) -> None:
+    """On a simulation's time axis: the plan's segment boundaries (IV-C's stages) and where it
+    stopped (III-C at 62.1 s, where fig 7's torques rise)."""
+    _mark_segments(ax, plan)
+    if plan.stop is not None:
+        ax.axvline(plan.stop.time, color="tab:red", linestyle="--", linewidth=1.0, gid="stop")
+        # a text, not a legend entry: the plot's own legend (and its title) stays as it is
+        ax.text(plan.stop.time, 0.5, f"plan stops: {plan.stop.reason} at {plan.stop.time:.2f} s ", transform=ax.get_xaxis_transform(),
+                rotation=90, ha="right", va="center", fontsize=7, color="tab:red", gid="stop-label")
 
 
 PAPER_FIGURES: tuple[PaperFigure, ...] = (
@@ -322,7 +337,7 @@ PAPER_FIGURES: tuple[PaperFigure, ...] = (
     PaperFigure(14, "IV-B", plot_base_rate, {}, "IV-B base angular velocity"),
     PaperFigure(15, "IV-B", plot_paths, {"arms": (0,), "snapshots": 9}, "IV-B snapshots of arm 1"),
     PaperFigure(16, "IV-B", plot_singularity, {"which": "S"}, "IV-B singularity index S"),
-    PaperFigure(17, "IV-B", plot_singularity, {"which": "J_g1"}, "IV-B singularity index S(J_g1)"),
+    PaperFigure(17, "IV-B", plot_singularity, {"which": "J_g1"}, r"IV-B singularity index $S(J_{g1})$"),
     PaperFigure(18, "IV-B", plot_torques, {"arm": 0}, "IV-B arm-1 joint torques"),
     PaperFigure(19, "IV-C", plot_paths, {}, "IV-C end-effector paths"),
     PaperFigure(20, "IV-C", plot_ee_velocity, {}, "IV-C end-effector velocities"),

@@ -188,6 +188,25 @@ def test_torques_and_rates_plot_the_simulation(case_run):
     np.testing.assert_array_equal(_line(fig, "dLz").get_ydata(), sim.h[:, 2] - sim.h[0, 2])
 
 
+def test_the_paper_s_simulation_figures_mark_the_plan_s_stages_and_stop(case_run, paper_backend):
+    """Figures drawn from a simulation carry the plan's segment boundaries (fig 20: IV-C's 40 and
+    80 s) and its stop (fig 7: III-C's torques rise at the 62.1 s stop), and the end-effector
+    velocities say they are the simulation's (they miss the capture velocity by its tracking
+    error; the plan's do not)."""
+    by_number = {f.number: f for f in PAPER_FIGURES}
+    lines = lambda fig, gid: [line.get_xdata()[0] for line in fig.axes[0].get_lines() if line.get_gid() == gid]
+    iv_c, iii_c = case_run("IV-C"), case_run("III-C")
+    fig20 = by_number[20].draw(iv_c, paper_backend)
+    assert lines(fig20, "segment-boundary") == [r.t0 for r in iv_c.plan.segments[1:]] == [40.0, 80.0]
+    assert fig20.axes[0].get_legend().get_title().get_text() == "simulation (pd)"
+    assert not lines(fig20, "stop")
+    fig7 = by_number[7].draw(iii_c, paper_backend)
+    assert lines(fig7, "stop") == [iii_c.plan.stop.time]
+    assert "62.10 s" in next(t.get_text() for t in fig7.axes[0].texts if t.get_gid() == "stop-label")
+    assert plot_ee_velocity(iv_c.plan).axes[0].get_legend().get_title().get_text() == "plan"
+    assert not lines(by_number[5].draw(iii_c, paper_backend), "stop")  # momentum: no time marks
+
+
 def test_paper_figure_table_covers_figures_2_to_22():
     assert [f.number for f in PAPER_FIGURES] == list(range(2, 23))
     assert {f.case for f in PAPER_FIGURES} == set(PAPER_CASES)
