@@ -811,9 +811,11 @@ def _check_spatial_reach(robot: SpatialRobot, q0: np.ndarray, obj: TumblingObjec
         nearest = norm(moved - mount) - norm(obj.grapple[k].position)
         reach = chain[-1] + norm(arm.tip)
         if nearest > reach + travel:
-            raise ScenarioError(f"object.grapple[{k}].position", f"is at least {nearest:.3g} m from arm {k + 1}'s mount at the "
-                                                                 f"capture time: beyond its reach ({reach:.3g} m) and the base's "
-                                                                 f"largest travel ({travel:.2g} m)")
+            raise ScenarioError(f"object.grapple[{k}].position",
+                                f"is at least {nearest:.3g} m from arm {k + 1}'s mount (where it starts) at the capture time, "
+                                f"{capture_time:g} s, when the object's centre is at center + velocity x capture_time = "
+                                f"[{', '.join(f'{x:.3g}' for x in moved)}]: beyond the arm's reach "
+                                f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
 
 
 def _hand_targets(segments, arms: int):

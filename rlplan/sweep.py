@@ -53,6 +53,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import csv
+import errno
 import hashlib
 import io
 import itertools
@@ -70,6 +71,11 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_complet
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
 
 import numpy as np
 
@@ -754,33 +760,54 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, executor: Executor | None = Non
         return _run_sweep(sweep, out_dir, executor, workers, progress)
 
 
+#: the folders this process's runs hold (``_folder_lock``), and its guard
+_HELD: set[str] = set()
+_HELD_GUARD = threading.Lock()
+
+
+def _busy(out_dir: Path, holder: str) -> RlplanError:
+    return RlplanError(f"{out_dir}: another sweep ({holder}) is running into this folder; wait for it to end, "
+                       f"or give this one a folder of its own")
+
+
 @contextlib.contextmanager
 def _folder_lock(out_dir: Path):
     """Hold ``out_dir``'s lock file for a run, or refuse a second run into the folder while one
     holds it: both would plan the same pending cases, append the same rows and rewrite
-    ``sweep.json`` over each other. The lock is the operating system's (``flock``), so a run
-    that is killed releases it; where ``fcntl`` is missing (Windows) the folder is not locked."""
+    ``sweep.json`` over each other. The lock is a POSIX record lock (``lockf``): it belongs to
+    the process, so the workers a pool forks do not inherit it (an ``flock`` they would, and
+    hold the folder after the run was killed), and it goes when the process ends, however it
+    ends. It does not exclude the process itself, and closing any descriptor of the file would
+    drop it, so the folders this process holds are also kept in a set, checked before the file
+    is opened. Where ``fcntl`` is missing (Windows) only that set guards."""
+    key = str(out_dir.resolve())
+    with _HELD_GUARD:
+        if key in _HELD:
+            raise _busy(out_dir, f"process {os.getpid()}: this one")
+        _HELD.add(key)
     try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not on the platforms CI runs
-        yield
-        return
-    with open(out_dir / LOCK_NAME, "a+", encoding="utf-8") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            raise RlplanError(f"{out_dir}: another sweep ({holder}) is running into this folder; wait for it to end, "
-                              f"or give this one a folder of its own") from None
-        try:
-            handle.seek(0)
-            handle.truncate()
-            handle.write(f"process {os.getpid()}")
-            handle.flush()
+        if fcntl is None:  # pragma: no cover - not on the platforms CI runs
             yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+            return
+        with open(out_dir / LOCK_NAME, "a+", encoding="utf-8") as handle:
+            try:
+                fcntl.lockf(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EACCES, errno.EAGAIN):
+                    raise
+                handle.seek(0)
+                raise _busy(out_dir, handle.read().strip() or "another process") from None
+            try:
+                handle.seek(0)
+                handle.truncate()
+                handle.write(f"process {os.getpid()}")
+                handle.flush()
+                yield
+            finally:
+                fcntl.lockf(handle, fcntl.LOCK_UN)
+    finally:
+        with _HELD_GUARD:
+            _HELD.discard(key)
 
 
 def _run_sweep(sweep: Sweep, out_dir: Path, executor: Executor | None, workers: int, progress: bool) -> SweepRun:

@@ -1,8 +1,8 @@
 """The capture planner on the shipped spatial scenario: two 7-DOF arms capture a box tumbling
 about a non-principal axis, reactionlessly, verified by the exact planner and in simulation.
 
-One solve (about two and a half minutes in process: building the NLPs about one, IPOPT 40 s for
-the smooth solve and the minimum-energy one from it, the closing Gauss-Newton and the
+One solve (about a minute and a half in process on 2026-12-24: IPOPT 20 s for the smooth solve
+and the minimum-energy one from it, building the NLPs, the closing Gauss-Newton and the
 verification the rest) and one simulation serve every test. The
 simulation tracks by computed torque (inverse dynamics plus eq 13's PD on the error, the
 paper's future work 3): eq 13 alone is stiff for the 2 kg wrists (kd / I of 4.4e3 1/s) and
@@ -44,7 +44,7 @@ def test_the_links_keep_the_clearance_asked_and_the_summary_gives_links_and_hand
     the links touched."""
     asked = capture.CaptureOptions().clearance
     assert result.clearance.links >= asked and result.clearance_asked == asked
-    assert 0.0 <= result.clearance.hands < 1e-3 and result.min_clearance == result.clearance.least
+    assert 0.0 <= result.clearance.hands < 5e-4 and result.min_clearance == result.clearance.least  # "0.000 m" below
     motion = tumble(shipped.object, shipped.capture_time)
     assert capture.plan_clearances(result.plan, shipped, spatial_backend, motion, 0.06) == result.clearance
     text = result.describe()

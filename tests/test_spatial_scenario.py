@@ -91,9 +91,9 @@ def test_a_grapple_point_out_of_reach_at_the_capture_time_is_refused_when_read()
         with pytest.raises(ScenarioError) as info:
             load_spatial_scenario("spatial", overrides=(override,))
         assert info.value.field == "object.grapple[0].position", info.value
-        numbers = [float(x) for x in re.findall(r"(\d+\.?\d*) m", info.value.reason)]
-        nearest, reach, travel = numbers
-        assert "beyond its reach" in info.value.reason and nearest > reach + travel and reach == pytest.approx(1.55, abs=0.005)
+        nearest, reach, travel = (float(re.search(pattern, info.value.reason).group(1))
+                                  for pattern in (r"at least ([\d.]+) m", r"reach \(([\d.]+) m\)", r"travel \(([\d.]+) m\)"))
+        assert "beyond the arm's reach" in info.value.reason and nearest > reach + travel and reach == pytest.approx(1.55, abs=0.005)
 
 
 def test_the_planar_pipeline_refuses_the_shipped_spatial_scenario_by_its_kind():

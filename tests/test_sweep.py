@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import signal
 import subprocess
 import sys
 import tomllib
@@ -335,26 +336,42 @@ def test_values_are_written_as_toml_that_reads_back(value):
     assert tomllib.loads(f"v = {toml_literal(value)}")["v"] == value
 
 
+HOLDER = """import os, sys, time
+from pathlib import Path
+from rlplan.sweep import _folder_lock
+with _folder_lock(Path(sys.argv[1])):
+    child = os.fork()  # as a process pool's worker is: it must not keep the folder locked
+    if child == 0:
+        time.sleep(600)
+        os._exit(0)
+    print(child, flush=True)
+    time.sleep(600)
+"""
+
+
 def test_a_second_run_into_a_running_sweeps_folder_is_refused_until_the_first_ends(tmp_path):
     """While one run holds a folder, a second is refused before it plans anything (both would
-    plan the same cases and append the same rows); a holder that is killed releases it."""
+    plan the same cases and append the same rows), in this process or another; a holder that is
+    killed releases it, though the worker it forked lives on."""
     executor = CountingExecutor()
     with sweep_module._folder_lock(tmp_path):
-        with pytest.raises(RlplanError, match=f"another sweep \\(process {os.getpid()}\\) is running into this folder"):
+        with pytest.raises(RlplanError, match=f"another sweep \\(process {os.getpid()}: this one\\) is running into this folder"):
             run_sweep(sweep_of(TINY), tmp_path, executor=executor, progress=False)
     assert not executor.submitted and not (tmp_path / RESULTS_NAME).exists()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom pathlib import Path\nfrom rlplan.sweep import _folder_lock\n"
-                               "with _folder_lock(Path(sys.argv[1])):\n    print('held', flush=True)\n    time.sleep(600)\n", str(tmp_path)],
-                              stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                              cwd=Path(__file__).resolve().parents[1])
+    child = int(holder.stdout.readline())
     try:
-        assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(RlplanError, match=f"process {holder.pid}"):
+        with pytest.raises(RlplanError, match=f"another sweep \\(process {holder.pid}\\)"):
             run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
-    finally:
         holder.kill()
         holder.wait()
-    run = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
-    assert len(executor.submitted) == 4 and len(run.rows) == 4
+        os.kill(child, 0)  # the forked child still runs, with the lock file open
+        run = run_sweep(sweep_of(TINY, strategies=["baseline"]), tmp_path, executor=executor, progress=False)
+        assert len(executor.submitted) == 4 and len(run.rows) == 4
+    finally:
+        holder.kill()
+        os.kill(child, signal.SIGKILL)
 
 
 def test_results_of_another_sweep_are_refused(tiny_run, tmp_path):
