@@ -985,23 +985,24 @@ def bench_simulator(cfg, compiled: Backend, c_loop: dict, log) -> dict:
 
 def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C") -> dict:
     """Section 4: the optimal planner on the III-C case, cold (``optimal.cold_start``) and warm
-    (from strategy C), against the number of collocation intervals, and at 12 intervals also
-    from C with ``mu_init`` 1e-4 (full run only). Every run is reported
-    with its IPOPT status, iterations and times, converged or not."""
+    (from strategy C, with its quick first solve), against the number of collocation
+    intervals, and at 12 intervals also from C without the quick solve (``quick_start`` off,
+    full run only). Every run is reported with its IPOPT status, iterations and times,
+    converged or not."""
     from rlplan import optimal
 
     scenario = load_scenario(scenario_name)
     warm = optimal.strategy_plan("C", scenario, compiled)
     grid = (12,) if cfg.quick else (8, 12, 16)
-    limit = 3.0 if cfg.quick else 60.0
+    limit = 10.0 if cfg.quick else 60.0  # quick: the 10 s cold target; the quick solve gets a quarter
     rows = []
     for intervals in grid:
-        starts = [("cold", None, 0.1), ("warm C", warm, 0.1)]
-        if not cfg.quick and intervals == 12:  # a smaller first barrier (OptimalOptions.mu_init)
-            starts += [("warm C, mu_init 1e-4", warm, 1e-4)]
-        for label, start, mu_init in starts:
+        starts = [("cold", None, True), ("warm C", warm, True)]
+        if not cfg.quick and intervals == 12:  # the exact path alone (OptimalOptions.quick_start)
+            starts += [("warm C, no quick solve", warm, False)]
+        for label, start, quick in starts:
             log(f"optimal planner on {scenario_name}, {intervals} intervals, {label} ...")
-            options = optimal.OptimalOptions(intervals=intervals, max_time=limit, mu_init=mu_init)
+            options = optimal.OptimalOptions(intervals=intervals, max_time=limit, quick_start=quick)
             t0 = time.perf_counter()
             try:
                 result = optimal.optimize(scenario, compiled, options, warm_start=start, warm_label=label)

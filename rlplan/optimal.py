@@ -150,6 +150,11 @@ REFINE_ITERATIONS = 100
 #: reallocating its memory) and ran 24 iterations to the 60 s limit (the shipped sweep at
 #: 180 s, 0.04 rad/s; 2026-12-24)
 REFINE_TIME = 0.25
+#: the quick first solve from a strategy's plan (``OptimalOptions.quick_start``): IPOPT's first
+#: barrier parameter, its iteration cap, and its share of ``max_time``
+QUICK_MU = 1e-4
+QUICK_ITERATIONS = 150
+QUICK_TIME = 0.25
 #: m added to a violated clearance beyond twice the depth found (``_backed_off``)
 BACK_OFF = 1e-3
 #: the name of the end-effector point's own clearance row: it touches the grapple point at capture
@@ -229,7 +234,10 @@ class OptimalOptions:
     same optimum on III-C from C and cold, but from C at 0.035 rad/s 421 against 154 to a worse
     one; on 2026-12-17, with it, 1e-4 took 55 iterations on III-C from C against 112, but 524
     against 141 at 0.035 rad/s, and with exact link distances 1,342 cold at 0.01 rad/s: so 0.1
-    stays); max_time : per solve, IPOPT's
+    stays); quick_start : from a strategy's plan, first a quick solve (IPOPT's barrier from
+    QUICK_MU, the clearance rows' curvature left out of the Hessian, at most QUICK_ITERATIONS),
+    kept only when its verified plan meets every target, else set aside for the solves above
+    from the same start (its time counted); max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -248,6 +256,7 @@ class OptimalOptions:
     capture_angular_velocity: tuple[int, ...] = ()
     mu_strategy: str = "monotone"
     mu_init: float = 0.1
+    quick_start: bool = True
     max_time: float = 60.0
     tolerance: float = 1e-8
     verbose: bool = False
@@ -255,7 +264,7 @@ class OptimalOptions:
     def __post_init__(self) -> None:
         check_integer(self, "optimal", "intervals", 4, 200)
         object.__setattr__(self, "intervals", int(self.intervals))  # numpy's int too, as a plain one (it keys caches)
-        for name in ("keep_J_sign", "verbose"):
+        for name in ("keep_J_sign", "quick_start", "verbose"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ScenarioError(f"optimal.{name}", f"must be true or false, got {getattr(self, name)!r}")
         if self.mu_strategy not in ("monotone", "adaptive"):
@@ -407,6 +416,9 @@ class OptimalResult:
     pd_max_omega_base: float = float("nan")
     #: the verified plan's largest shares of the joints' rate and torque limits (those the robot sets)
     limits: tuple[LimitUse, ...] = ()
+    #: the quick first solve (``OptimalOptions.quick_start``): "kept" (this is it), "set aside: "
+    #: and what it found, or "" (not tried: a cold start, a neighbour's optimum, or turned off)
+    quick: str = ""
 
     @property
     def optimum(self) -> Optimum:
@@ -415,8 +427,10 @@ class OptimalResult:
 
     def describe(self) -> str:
         if self.success:
+            how = "".join([f", {self.refinements} refinements" if self.refinements else "",
+                           ", the quick solve" if self.quick == "kept" else ", after a quick solve set aside" if self.quick else ""])
             return (f"{self.status}: energy {self.energy:.4g} N^2 m^2 s, {self.iterations} iterations in "
-                    f"{self.solve_seconds:.2f} s ({self.intervals} intervals{f', {self.refinements} refinements' if self.refinements else ''}), min S {self.min_S:.4g}, "
+                    f"{self.solve_seconds:.2f} s ({self.intervals} intervals{how}), min S {self.min_S:.4g}, "
                     f"clearance {formatted(self.min_clearance, '{:.3f}')} m"
                     + ("" if math.isnan(self.pd_max_omega_base) else f", under PD max |ω_b| {self.pd_max_omega_base:.2g} rad/s")
                     + "".join(f"; {use.describe()}" for use in self.limits))
@@ -834,7 +848,18 @@ def _summed(name: str, pieces: list[ca.Function], inputs: list[ca.MX], names_in,
     return ca.Function(name, inputs, outputs, names_in, names_out)
 
 
-def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tuple[ca.Function, ca.Function, ca.Function]:
+def _curved_rows(nlp: _NLP, rows: list[int], clearance: bool) -> list[int]:
+    """``rows`` whose curvature the Hessian takes: all, or (``clearance`` False) all but the
+    margins' clearance rows, 3,048 of III-C's 3,239 rows and most of them far from binding."""
+    if clearance:
+        return rows
+    a, b = nlp.rows["margins"]
+    per = len(nlp.node_names)
+    return [r for r in rows if not (a <= r < b and "clearance" in nlp.node_names[(r - a) % per])]
+
+
+def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = (),
+                       clearance_curvature: bool = True) -> tuple[ca.Function, ca.Function, ca.Function]:
     """The objective's gradient (with f), the constraint Jacobian (with g) and the upper triangle
     of the Lagrangian Hessian of the NLP expanded to SX, the last two each the sum of ``parts``
     pieces evaluated side by side on their own threads. A piece is the exact derivative of the
@@ -842,7 +867,10 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
     to rounding. The columns (and
     Hessian rows) of the variables ``fixed`` (by equal bounds, which IPOPT takes out of its
     systems) are left out: the start's state and acceleration, and every node's dependent-joint
-    rate and acceleration, 42 of III-C's 234 variables."""
+    rate and acceleration, 42 of III-C's 234 variables. Without ``clearance_curvature`` the
+    Hessian leaves out the clearance rows' (``_curved_rows``): an approximation, which changes
+    IPOPT's path but not the optimality it converges to (the quick first solve's,
+    ``OptimalOptions.quick_start``)."""
     x, p = nlp.problem["x"], nlp.problem["p"]
     expanded = ca.Function("rlplan_terms", [x, p], [nlp.terms, nlp.problem["g"]]).expand()
     X, Pa = ca.SX.sym("x", x.sparsity()), ca.SX.sym("p", p.sparsity())
@@ -863,7 +891,8 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
         place = ca.DM(ca.Sparsity.triplet(g.numel(), len(rows), rows, list(range(len(rows)))), 1.0)
         jacobians.append((place @ g[rows], place @ ca.jacobian(g[rows], X_free) @ spread.T))
         cost = ca.sum2(terms[:, np.flatnonzero(term_owner == part).tolist()])
-        hessian = ca.hessian(lam_f * cost + ca.dot(lam_g[rows], g[rows]), X_free)[0]
+        curved = _curved_rows(nlp, rows, clearance_curvature)
+        hessian = ca.hessian(lam_f * cost + ca.dot(lam_g[curved], g[curved]), X_free)[0]
         hessians.append(ca.triu(spread @ hessian @ spread.T))
     # every piece on the union of their sparsities, so that the sum is one addition of nonzeros
     union_J, union_H = jacobians[0][1].sparsity(), hessians[0].sparsity()
@@ -880,7 +909,7 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = ()) -> tu
 
 
 @built_once(maxsize=16)
-def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Function]:
+def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = (), clearance_curvature: bool = True) -> dict[str, ca.Function]:
     """The derivative functions IPOPT calls, made once per NLP and set of fixed variables: the
     objective's gradient, and the constraint Jacobian and the Lagrangian Hessian split over
     ``derivative_threads()`` (``_split_derivatives``). Generating them is most of the time of
@@ -893,14 +922,14 @@ def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = ()) -> dict[str, ca.Functio
     20-23 ms an iteration, against 45 ms.
     The values are the same to rounding, which moves IPOPT's path a little: III-C from C takes
     112 iterations as before, and cold 110 instead of 117, to the same optima."""
-    grad_f, jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed)
+    grad_f, jac_g, hess_lag = _split_derivatives(nlp, min(derivative_threads(), nlp.N), fixed, clearance_curvature)
     return {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
 
 
 @built_once(maxsize=32)
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
             mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = (), max_iter: int = 3000,
-            thread: int = 0) -> ca.Function:
+            thread: int = 0, clearance_curvature: bool = True) -> ca.Function:
     """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
     process and thread so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     making it, and given ``_derivatives`` so that a solver of the same NLP with other options
@@ -913,7 +942,8 @@ def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine:
     the optimum it is to correct."""
     adaptive = {"mu_strategy": "adaptive", "mu_oracle": "probing"} if mu_strategy == "adaptive" else {}
     barrier = {"mu_init": 1e-6, "warm_start_init_point": "yes"} if refine else {"mu_init": mu_init, **adaptive, **FIRST_SOLVE}
-    return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **_derivatives(nlp, fixed), "ipopt": {
+    derivatives = _derivatives(nlp, fixed, clearance_curvature)
+    return ipopt("rlplan_nlp", nlp.problem, {"print_time": False, "expand": True, **derivatives, "ipopt": {
         "print_level": 5 if verbose else 0, "max_wall_time": float(max_time), "tol": tolerance,
         "max_iter": int(max_iter), "linear_solver": "mumps", "sb": "yes", **MUMPS, **barrier,
         # IPOPT would compute the fixed variables' bound multipliers from the Jacobian's columns,
@@ -1192,28 +1222,42 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     # (``_limits_tightened``)
     target = _pd_bound(scenario, options)
     limited = has_limits(scenario.robot)
+    path_J = options.J_margin_path is not None
+
+    def verified(solved: _Round) -> _Round:
+        """The solve with its plan re-planned on the fine grid, its clearances, limits and (when
+        it is clear) its PD base rate."""
+        if not solved.success:
+            return solved
+        Y, A = _split(solved.x, n, N)
+        plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - closing, angular)
+        c = clearances(plan, scenario, backend)
+        uses = plan_limit_uses(backend, scenario.robot, plan) if plan.ok else ()
+        return replace(solved, plan=plan, clearances=c, limits=uses,
+                       pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
+
+    # backing off keeps the hand from the grapple point it must reach: at capture it only has to
+    # be outside the object itself
+    hand_slack = lambda P_: _unpack(P_, structure)["radius"][0] - scenario.object.radius
     rounds: list[_Round] = []
+    set_aside: list[_Round] = []
+    if options.quick_start and warm_start is not None and not from_optimum:
+        nlp = _nlp(structure, N, closing, False, path_J, target is not None, limited, False, angular)
+        quick = verified(_solve_round(nlp, options, x0, P, lbx, ubx, hand_slack(P), refine=False, max_iter=QUICK_ITERATIONS,
+                                      max_time=options.max_time * QUICK_TIME, quick=True))
+        log.info("optimal quick solve: %s", quick.summary())
+        (rounds if _meets(quick, target) else set_aside).append(quick)
     dense = jumps = restart = False
     attempt = 0
-    while attempt <= REFINEMENTS:
-        nlp = _nlp(structure, N, closing, dense, options.J_margin_path is not None, target is not None, limited, jumps,
-                   angular)
-        # backing off keeps the hand from the grapple point it must reach: at capture it only
-        # has to be outside the object itself
+    kept = bool(rounds)  # the quick solve met every target: nothing more to solve
+    while not kept and attempt <= REFINEMENTS:
+        nlp = _nlp(structure, N, closing, dense, path_J, target is not None, limited, jumps, angular)
         refine = (attempt > 0 or from_optimum) and not restart
         capped = refine and attempt > 0
-        solved = _solve_round(nlp, options, x0, P, lbx, ubx, _unpack(P, structure)["radius"][0] - scenario.object.radius,
-                              refine=refine, previous=rounds[-1] if rounds else None,
-                              max_iter=REFINE_ITERATIONS if capped else 3000,
-                              max_time=options.max_time * (REFINE_TIME if capped else 1.0))
+        solved = verified(_solve_round(nlp, options, x0, P, lbx, ubx, hand_slack(P), refine=refine,
+                                       previous=rounds[-1] if rounds else None, max_iter=REFINE_ITERATIONS if capped else 3000,
+                                       max_time=options.max_time * (REFINE_TIME if capped else 1.0)))
         restart = False
-        if solved.success:
-            Y, A = _split(solved.x, n, N)
-            plan = replan(scenario, backend, times, Y[:, :n], Y[:, n:], A, dependent, N - closing, angular)
-            c = clearances(plan, scenario, backend)
-            uses = plan_limit_uses(backend, scenario.robot, plan) if plan.ok else ()
-            solved = replace(solved, plan=plan, clearances=c, limits=uses,
-                             pd_omega=pd_base_rate(backend, scenario, plan) if plan.ok and c.collision_free and target else float("nan"))
         rounds.append(solved)
         log.info("optimal solve %d%s: %s", len(rounds), " (margins at quarter points)" if dense else "", solved.summary())
         if not solved.success and capped:
@@ -1235,7 +1279,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
             jumps = True  # the loop rings at the nodes: bound the estimate's jumps there too (``PD_JUMP``)
         else:
             break
-    iteration_count = sum(r.iterations for r in rounds)
+    spent = rounds + set_aside  # a quick solve set aside still took its time
+    iteration_count = sum(r.iterations for r in spent)
     if progress is not None:
         progress(iteration_count)
     # the answer: the last clear plan within the limits that meets the PD target, else the clear
@@ -1265,9 +1310,9 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
     rates = [np.asarray(v).T for v in t.rate.map(N + 1)(Y[:, :n].T, Y[:, n:].T, A.T, chosen.P)]
     energy = float(np.asarray(_intervals(t, Y.T, A.T, chosen.P, N - closing)[4]).sum())
     common = dict(node_times=times, phi=Y[:, :n], phi_dot=rates[0], phi_ddot=rates[2], dependent=f"phi{dependent + 1}",
-                  cost=energy, iterations=iteration_count, solve_seconds=sum(r.seconds for r in rounds),
-                  setup_seconds=setup_seconds + sum(r.build_seconds for r in rounds), constraint_violation=violation,
-                  intervals=N, warm_start=warm_label,
+                  cost=energy, iterations=iteration_count, solve_seconds=sum(r.seconds for r in spent),
+                  setup_seconds=setup_seconds + sum(r.build_seconds for r in spent), constraint_violation=violation,
+                  intervals=N, warm_start=warm_label, quick=("kept" if kept else f"set aside: {set_aside[0].summary()}" if set_aside else ""),
                   refinements=len(rounds) - 1, binding=_binding(chosen.nlp, g, lbg, ubg, times, chosen.P))
     if not chosen.success:
         return OptimalResult(False, status, None, energy=float("nan"), **common)
@@ -1283,6 +1328,12 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
                          min_S=float(plan.S.min()), min_S_J_g_arms_final=float(plan.S_J_g_arms[final_rows].min()),
                          min_S_J_g_arms=float(plan.S_J_g_arms.min()), min_clearance=float(c.minimum),
                          pd_max_omega_base=chosen.pd_omega, limits=chosen.limits, **common)
+
+
+def _meets(solved: _Round, target: float | None) -> bool:
+    """The solve's verified plan is clear, within the limits and (with a target) within the PD target."""
+    return (solved.success and solved.plan.ok and solved.clearances.collision_free and solved.within_limits
+            and (target is None or solved.pd_omega <= target))
 
 
 @dataclass(frozen=True)
@@ -1355,13 +1406,16 @@ def _multipliers(previous: _Round, nlp: _NLP) -> dict[str, np.ndarray]:
 
 
 def _solve_round(nlp: _NLP, options: OptimalOptions, x0, P, lbx, ubx, hand_slack: float, refine: bool,
-                 previous: _Round | None = None, max_iter: int = 3000, max_time: float | None = None) -> _Round:
+                 previous: _Round | None = None, max_iter: int = 3000, max_time: float | None = None,
+                 quick: bool = False) -> _Round:
     """One IPOPT solve (within ``max_time`` s, default the options'); a refinement (``refine``)
-    after the solve ``previous`` starts from its multipliers too."""
+    after the solve ``previous`` starts from its multipliers too; ``quick``, the quick first
+    solve (``OptimalOptions.quick_start``)."""
     max_time = options.max_time if max_time is None else max_time
     building = time.perf_counter()  # the first solver of an NLP's shape makes its functions (5-7 s on III-C)
     solver = _solver(nlp, float(max_time), float(options.tolerance), bool(options.verbose), refine, options.mu_strategy,
-                     float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter, threading.get_ident())
+                     QUICK_MU if quick else float(options.mu_init), tuple(int(i) for i in np.flatnonzero(lbx == ubx)), max_iter,
+                     threading.get_ident(), clearance_curvature=not quick)
     building = time.perf_counter() - building
     lbg, ubg = _bounds(nlp, options, hand_slack)
     started = time.perf_counter()
@@ -1635,6 +1689,8 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     arms = len(scenario.robot.structure)
     given = {name: getattr(args, name) for name in ("max_time", "mu_init", "objective", "orientation_weight", "intervals", "jerk_weight")
              if getattr(args, name) is not None}
+    if getattr(args, "no_quick_start", False):
+        given["quick_start"] = False
     if args.capture_angular_velocity:
         turning = [arm_number(a, arms, "--capture-angular-velocity") for a in args.capture_angular_velocity]
         if len(set(turning)) != len(turning):

@@ -494,7 +494,9 @@ OPTIMAL_NUMBERS = ("final", "S_margin", "J_margin", "J_margin_path", "clearance"
 #: the numbers that may be None, written false (TOML has no null): a case or an axis can then
 #: set one back to "none" over a top-level value
 OPTIMAL_NONE = ("final", "J_margin_path", "pd_base_rate")
-OPTIMAL_KEYS = {"intervals", "keep_J_sign", "objective", "mu_strategy", "orientation", "capture_angular_velocity", *OPTIMAL_NUMBERS}
+#: the table's true-or-false keys
+OPTIMAL_FLAGS = ("keep_J_sign", "quick_start")
+OPTIMAL_KEYS = {"intervals", *OPTIMAL_FLAGS, "objective", "mu_strategy", "orientation", "capture_angular_velocity", *OPTIMAL_NUMBERS}
 
 
 def arm_number(value, arms: int, path: str) -> int:
@@ -554,8 +556,9 @@ def optimal_options(table, structure: tuple[int, ...], duration: float | None = 
     for key in OPTIMAL_NUMBERS:
         if values.get(key) is not None:
             values[key] = _number(values[key], f"{path}.{key}")
-    if not isinstance(values.get("keep_J_sign", False), bool):
-        raise ScenarioError(f"{path}.keep_J_sign", f"must be true or false, got {values['keep_J_sign']!r}")
+    for key in OPTIMAL_FLAGS:
+        if not isinstance(values.get(key, False), bool):
+            raise ScenarioError(f"{path}.{key}", f"must be true or false, got {values[key]!r}")
     if "orientation" in values:
         values["orientation"] = _orientation(values["orientation"], len(structure), f"{path}.orientation")
     if "capture_angular_velocity" in values:

@@ -543,8 +543,8 @@ def test_bench_quick(long_runs, work):
 def test_optimize_help(env):
     result = rlplan(env, "optimize", "--help")
     assert_ok(result)
-    for option in ("--intervals", "--warm-start", "--max-time", "--mu-init", "--out", "--objective", "--jerk-weight",
-                   "--orientation", "--capture-angular-velocity"):
+    for option in ("--intervals", "--warm-start", "--max-time", "--mu-init", "--no-quick-start", "--out", "--objective",
+                   "--jerk-weight", "--orientation", "--capture-angular-velocity"):
         assert option in result.stdout
 
 
@@ -607,6 +607,9 @@ def test_optimize_takes_the_scenario_s_optimal_table_and_a_flag_replaces_one_val
     assert (options.intervals, options.clearance, options.pd_base_rate, options.capture_angular_velocity) == (14, 0.08, None, (1,))
     # the table's values that have flags, the flags not given; and neither: the default
     assert (options.mu_init, options.objective, options.max_time) == (0.01, "kinetic", 60.0)
+    assert options.quick_start
+    run_main(capsys, "optimize", f"{path}:III-C", "--no-quick-start", "--warm-start", "none", "--out", work / "study.npz")
+    assert not seen[-1].quick_start and seen[-1].intervals == 10
 
 
 def test_only_an_option_a_flag_gave_is_named_by_the_flag():

@@ -39,10 +39,10 @@ def test_a_scenario_s_optimal_table_sets_the_options():
     assert load_scenario("paper:III-C").optimal == OptimalOptions()
     table = ("optimal.intervals=10", "optimal.clearance=0.08", "optimal.pd_base_rate=false", "optimal.objective='kinetic'",
              "optimal.orientation={1=0.25}", "optimal.capture_angular_velocity=[2]", "optimal.keep_J_sign=true",
-             "optimal.final=24")
+             "optimal.final=24", "optimal.quick_start=false")
     options = load_scenario("paper:III-C", overrides=table).optimal
     assert options == OptimalOptions(intervals=10, clearance=0.08, pd_base_rate=None, objective="kinetic", orientation={0: 0.25},
-                                     capture_angular_velocity=(1,), keep_J_sign=True, final=24.0)
+                                     capture_angular_velocity=(1,), keep_J_sign=True, final=24.0, quick_start=False)
     assert optimal_options(optimal_table(options), (3, 3)) == options
     # every field has its key (but verbose, a run's choice): a new option cannot be missed here
     assert OPTIMAL_KEYS == {f.name for f in dataclasses.fields(OptimalOptions)} - {"verbose"}
@@ -72,7 +72,8 @@ def test_a_robot_with_no_task_rate_to_spare_still_loads():
     ("optimal.intervals=2", "optimal.intervals"), ("optimal.margin=0.1", "optimal.margin"),
     ("optimal.verbose=true", "optimal.verbose"), ("optimal.clearance=-0.1", "optimal.clearance"),
     ("optimal.clearance='far'", "optimal.clearance"), ("optimal.pd_base_rate=true", "optimal.pd_base_rate"),
-    ("optimal.keep_J_sign=1", "optimal.keep_J_sign"), ("optimal.orientation={3=0.1}", "optimal.orientation.3"),
+    ("optimal.keep_J_sign=1", "optimal.keep_J_sign"), ("optimal.quick_start='no'", "optimal.quick_start"),
+    ("optimal.orientation={3=0.1}", "optimal.orientation.3"),
     ("optimal.orientation=0.1", "optimal.orientation"), ("optimal.orientation={1='up'}", "optimal.orientation.1"),
     ("optimal.capture_angular_velocity=[0]", "optimal.capture_angular_velocity[0]"),
     ("optimal.capture_angular_velocity=[true]", "optimal.capture_angular_velocity[0]"),
@@ -123,6 +124,11 @@ def test_a_scenario_without_an_object_is_refused_before_solving(paper_backend):
     assert info.value.field == "object"
 
 
+#: the solves a start from a plan makes when no quick solve is kept (``quick_start``): the tests of
+#: the re-solves after the first force them on that path
+EXACT_PATH = OptimalOptions(intervals=12, max_time=120.0, quick_start=False)
+
+
 @pytest.fixture(scope="module")
 def iii_c_optimum(paper_backend):
     """The optimal plan of III-C warm-started from strategy C (12 intervals), with the strategies."""
@@ -133,6 +139,54 @@ def iii_c_optimum(paper_backend):
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
                       warm_label="C")
     return scenario, strategies, result
+
+
+@pytest.fixture(scope="module")
+def iii_c_exact(iii_c_optimum, paper_backend):
+    """III-C from strategy C without the quick solve: the solves with the exact Hessian from IPOPT's 0.1."""
+    scenario, strategies, _ = iii_c_optimum
+    return optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["C"], warm_label="C")
+
+
+def test_from_strategy_c_the_quick_solve_is_kept_at_the_exact_paths_optimum(iii_c_optimum, iii_c_exact):
+    """From strategy C the quick first solve (IPOPT's barrier from 1e-4, the clearance rows'
+    curvature left out of the Hessian) ends at the optimum the exact path reaches from 0.1, in
+    fewer iterations (67 against 112 measured), and its verified plan meets every target: it is
+    the answer, with no re-solve. The two stop within IPOPT's tolerance of one optimum, not at
+    one point: measured 1.5e-6 apart in energy and cost, 6.9e-5 rad in the nodes' angles."""
+    _, _, quick = iii_c_optimum
+    exact = iii_c_exact
+    assert quick.quick == "kept" and quick.refinements == 0 and "the quick solve" in quick.describe()
+    assert exact.quick == "" and exact.success and "quick" not in exact.describe()
+    assert quick.energy == pytest.approx(exact.energy, rel=1e-5) and quick.cost == pytest.approx(exact.cost, rel=1e-5)
+    np.testing.assert_allclose(quick.phi, exact.phi, rtol=0, atol=3e-4)
+    assert quick.iterations < exact.iterations
+
+
+def test_a_quick_solve_that_misses_a_target_is_set_aside_for_the_exact_path(iii_c_optimum, iii_c_exact, paper_backend, monkeypatch):
+    """A quick solve whose plan is reported over the PD target is set aside: the answer is the
+    exact path's from the same start, bit for bit, and the quick solve's iterations are
+    counted in the result's."""
+    import re
+
+    import rlplan.optimal as optimal
+
+    scenario, strategies, _ = iii_c_optimum
+    real_rate, rates = optimal.pd_base_rate, []
+
+    def first_too_fast(backend, scenario, plan):
+        rates.append(real_rate(backend, scenario, plan))
+        return 2e-5 if len(rates) == 1 else rates[-1]
+
+    monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
+    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"], warm_label="C")
+    exact = iii_c_exact
+    assert result.success and result.quick.startswith("set aside: ") and "PD max |ω_b| 2e-05" in result.quick, result.quick
+    assert "after a quick solve set aside" in result.describe()
+    np.testing.assert_array_equal(result.phi, exact.phi)
+    assert (result.energy, result.refinements, result.pd_max_omega_base) == (exact.energy, exact.refinements, exact.pd_max_omega_base)
+    quick_iterations = int(re.search(r"(\d+) iterations", result.quick).group(1))
+    assert quick_iterations > 0 and result.iterations == exact.iterations + quick_iterations
 
 
 def test_the_iii_c_optimum_is_verified_collision_free_and_captures_at_the_object_velocity(iii_c_optimum, paper_backend):
@@ -248,13 +302,16 @@ def test_optimisations_run_in_threads_give_each_the_serial_result(iii_c_optimum,
 
 
 def test_the_iii_c_optimum_is_reached_from_strategy_b(iii_c_optimum, paper_backend):
-    """A start from strategy B, feasible at 18 times the optimum's energy: its first solve's plan
-    collides between the NLP's points, and the refinements (which start from the previous
-    solve's multipliers) end clear. Before they did, the first refinement ran to the time limit
-    and the start from B failed."""
+    """A start from strategy B, feasible at 18 times the optimum's energy. On the exact path its
+    first solve's plan collides between the NLP's points, and the refinements (which start from
+    the previous solve's multipliers) end clear, at another optimum (before they did, the first
+    refinement ran to the time limit and the start from B failed). The quick solve reaches C's
+    optimum from B (71 iterations, 1.99 s measured) and is kept."""
     scenario, strategies, from_c = iii_c_optimum
-    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["B"],
-                      warm_label="B")
+    quick = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["B"],
+                     warm_label="B")
+    assert quick.success and quick.quick == "kept" and quick.energy == pytest.approx(from_c.energy, rel=1e-5), quick.describe()
+    result = optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["B"], warm_label="B")
     assert result.success and result.refinements >= 1, result.describe()
     assert np.max(result.plan.residual) < 1e-10 and result.pd_max_omega_base <= 1e-5
     from rlplan.collision import clearances
@@ -377,8 +434,7 @@ def test_a_plan_too_fast_for_pd_is_solved_again_with_a_lower_bound(iii_c_optimum
     monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
     monkeypatch.setattr(optimal, "_tightened", tightened)
     monkeypatch.setattr(optimal, "_solve_round", solve_round)
-    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
-                      warm_label="C")
+    result = optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["C"], warm_label="C")
     assert ratios == [pytest.approx(0.5)] and result.refinements == len(layouts) - 1 >= 1, result.describe()
     assert result.success and result.pd_max_omega_base == simulated[-1] <= 1e-5
     # the re-solve also bounds the estimate's jumps at the nodes, where the loop rings, and every solve after it
@@ -579,8 +635,7 @@ def test_a_plan_that_collides_between_the_constraint_points_is_solved_again(iii_
 
     monkeypatch.setattr(optimal, "clearances", first_collides)
     monkeypatch.setattr(optimal, "_solve_round", solve_round)
-    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
-                      warm_label="C")
+    result = optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["C"], warm_label="C")
     assert result.success and result.refinements == 1 and len(seen) == 2, result.describe()
     assert result.plan is seen[1] and "1 refinements" in result.describe()
     assert np.max(result.plan.residual) < 1e-10 and clearances(result.plan, scenario, paper_backend).collision_free
@@ -627,8 +682,7 @@ def test_a_refinement_that_fails_is_solved_again_with_a_first_solves_barrier(iii
 
     monkeypatch.setattr(optimal, "clearances", first_collides)
     _second_solve_fails(monkeypatch, calls)
-    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
-                      warm_label="C")
+    result = optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["C"], warm_label="C")
     assert [(kw["refine"], kw["max_iter"], nlp.dense) for nlp, _, kw in calls[:3]] == [
         (False, 3000, False), (True, optimal.REFINE_ITERATIONS, True), (False, 3000, True)]
     np.testing.assert_array_equal(calls[2][1], calls[1][1])  # from the same start: the first solve's solution
@@ -653,8 +707,7 @@ def test_a_refinement_is_capped_in_time_and_its_retry_is_the_same_re_solve(iii_c
 
     monkeypatch.setattr(optimal, "clearances", collides)
     _second_solve_fails(monkeypatch, calls)
-    result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"],
-                      warm_label="C")
+    result = optimize(scenario, paper_backend, EXACT_PATH, warm_start=strategies["C"], warm_label="C")
     capped = 120.0 * optimal.REFINE_TIME
     assert [(kw["refine"], kw["max_time"]) for _, _, kw in calls] == ([(False, 120.0), (True, capped), (False, 120.0)]
                                                                      + [(True, capped)] * (optimal.REFINEMENTS - 1))
@@ -713,6 +766,37 @@ def test_the_split_derivatives_are_the_nlps_own(parts, layout):
         assert np.count_nonzero(ref) > 0.05 * ref.size
         np.testing.assert_allclose(mine, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
     assert np.all(H == np.triu(H))
+
+
+@pytest.mark.parametrize("layout", [{}, {"dense": True}])
+def test_the_quick_solves_hessian_leaves_out_exactly_the_clearance_rows_curvature(layout):
+    """The quick solve's Lagrangian Hessian is the exact one with the clearance rows'
+    multipliers at zero: the same at multipliers that are zero there, and different where they
+    are not (every other row's curvature, the objective's, the PD rows', is kept)."""
+    from rlplan.optimal import _curved_rows, _nlp, _split_derivatives
+
+    nlp = _nlp((3, 3), 4, 1, **layout)
+    rows = list(range(nlp.problem["g"].numel()))
+    a, b = nlp.rows["margins"]
+    names = [nlp.node_names[(r - a) % len(nlp.node_names)] if a <= r < b else "" for r in rows]
+    left_out = sorted(set(rows) - set(_curved_rows(nlp, rows, False)))
+    assert left_out == [r for r in rows if "clearance" in names[r]] and len(left_out) > 0.8 * (b - a)
+    assert _curved_rows(nlp, rows, True) == rows
+    hess = {curvature: _split_derivatives(nlp, 2, (), clearance_curvature=curvature)[2] for curvature in (True, False)}
+    rng = np.random.default_rng(7)
+    x = 0.3 * rng.normal(size=nlp.problem["x"].numel())
+    p = rng.uniform(0.5, 1.5, nlp.problem["p"].numel())
+    lam_g = rng.normal(size=len(rows))
+    without = lam_g.copy()
+    without[left_out] = 0.0
+    exact, quick = (np.asarray(hess[c](x, p, 0.7, without)) for c in (True, False))
+    np.testing.assert_allclose(quick, exact, rtol=1e-12, atol=1e-12 * np.abs(exact).max())
+    np.testing.assert_array_equal(np.asarray(hess[False](x, p, 0.7, lam_g)), quick)
+    # what it leaves out is the clearance rows' curvature and nothing else: not zero
+    only = lam_g - without
+    left = np.asarray(hess[True](x, p, 0.0, only))
+    np.testing.assert_allclose(np.asarray(hess[True](x, p, 0.7, lam_g)) - quick, left, rtol=0, atol=1e-9 * np.abs(exact).max())
+    assert np.abs(left).max() > 1.0
 
 
 def test_the_derivative_parts_are_contiguous_runs_of_about_equal_work():
