@@ -587,9 +587,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mu-init", type=float, default=None,
                    help="IPOPT's first barrier parameter cold and on the exact path from a strategy (default: the scenario's, "
                         "or 0.1; the quick solve from a strategy takes 1e-4)")
-    p.add_argument("--no-quick-start", action="store_true",
-                   help="from a strategy's plan, no quick first solve (IPOPT's barrier from 1e-4, the clearance rows' "
-                        "curvature left out of the Hessian; kept when its plan meets every target): the exact path alone")
+    p.add_argument("--quick-start", action=argparse.BooleanOptionalAction, default=None,
+                   help="from a strategy's plan, a quick first solve (IPOPT's barrier from 1e-4, the clearance rows' "
+                        "curvature left out of the Hessian), kept when its plan meets every target, else the exact path "
+                        "from the same start; --no-quick-start: the exact path alone (default: the scenario's, or on)")
     p.add_argument("--objective", choices=("energy", "kinetic"), default=None,
                    help="what to minimise: ∫ τᵀτ dt (energy, the default unless the scenario says otherwise) or ∫ φ̇ᵀ H_m φ̇ dt")
     p.add_argument("--jerk-weight", type=float, default=None,

@@ -71,6 +71,15 @@ every target and 6 over the PD target, against 14 and 10 with every re-solve at 
 from zero multipliers and three re-solves (docs/optimal-planner-notes.md); on 2026-12-24, with the approach rows, 19
 and 6, and none colliding.
 
+**The quick solve** (``quick_start``). From a strategy's plan the solves above (the exact path)
+are preceded by one quick solve: IPOPT's barrier from QUICK_MU and a Hessian without the
+clearance rows' curvature (``_curved_rows``), which converges to the same first-order
+optimality by a different path. It is the answer when IPOPT solved it and its verified plan
+meets every target; otherwise it is set aside and the exact path runs from the same start, as
+if it had not been tried, its time counted. Measured 2026-12-24: III-C from strategy C in 67
+iterations, 1.8 s, against 112 and 3.7 s; on the shipped sweep's 25 optimal cases the same
+outcomes either way, kept in 5 (docs/optimal-planner-notes.md).
+
 On the final ``final`` seconds, S(H̃_bh^d) and every |det J_gk| above margins; optionally no
 sign change of det J_gk there. At T, the end-effectors are at the grapple points with the
 grapple points' velocity, and the hands of ``capture_angular_velocity`` turn at the object's
@@ -91,7 +100,7 @@ measured again on its fine grid.
 
 Only the robot's structure, N, the final window and the rows imposed shape the NLP's graph.
 Everything else is an NLP parameter: the robot's parameters, the start, the object, the
-margins, the weights and the dependent joint. One expanded NLP (SX, exact Hessian, MUMPS) therefore serves every
+margins, the weights and the dependent joint. One expanded NLP (SX, exact Hessian or the quick solve's, MUMPS) therefore serves every
 scenario of that shape in a process.
 """
 
@@ -234,10 +243,12 @@ class OptimalOptions:
     same optimum on III-C from C and cold, but from C at 0.035 rad/s 421 against 154 to a worse
     one; on 2026-12-17, with it, 1e-4 took 55 iterations on III-C from C against 112, but 524
     against 141 at 0.035 rad/s, and with exact link distances 1,342 cold at 0.01 rad/s: so 0.1
-    stays); quick_start : from a strategy's plan, first a quick solve (IPOPT's barrier from
-    QUICK_MU, the clearance rows' curvature left out of the Hessian, at most QUICK_ITERATIONS),
-    kept only when its verified plan meets every target, else set aside for the solves above
-    from the same start (its time counted); max_time : per solve, IPOPT's
+    stays; since 2026-12-24 a start from a strategy's plan takes it on the exact path only, after
+    the quick solve); quick_start : from a strategy's plan, first a quick solve (IPOPT's barrier
+    from QUICK_MU with ``mu_strategy``, the clearance rows' curvature left out of the Hessian,
+    at most QUICK_ITERATIONS and QUICK_TIME of max_time), kept only when IPOPT solved it and
+    its verified plan meets every target, else set aside for the exact path (the solves above)
+    from the same start, its time counted; max_time : per solve, IPOPT's
     wall-time limit (s); tolerance : IPOPT's; verbose : IPOPT's iteration log on standard output."""
 
     intervals: int = 12
@@ -850,7 +861,8 @@ def _summed(name: str, pieces: list[ca.Function], inputs: list[ca.MX], names_in,
 
 def _curved_rows(nlp: _NLP, rows: list[int], clearance: bool) -> list[int]:
     """``rows`` whose curvature the Hessian takes: all, or (``clearance`` False) all but the
-    margins' clearance rows, 3,048 of III-C's 3,239 rows and most of them far from binding."""
+    margins' clearance rows (on III-C 3,024 of the 3,239 rows: 126 of each of the 24 margin
+    points' 127, the other its S(H̃_bm^d) margin), most of them far from binding."""
     if clearance:
         return rows
     a, b = nlp.rows["margins"]
@@ -910,7 +922,8 @@ def _split_derivatives(nlp: _NLP, parts: int, fixed: tuple[int, ...] = (),
 
 @built_once(maxsize=16)
 def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = (), clearance_curvature: bool = True) -> dict[str, ca.Function]:
-    """The derivative functions IPOPT calls, made once per NLP and set of fixed variables: the
+    """The derivative functions IPOPT calls, made once per NLP, set of fixed variables and
+    Hessian (``clearance_curvature``, ``_split_derivatives``): the
     objective's gradient, and the constraint Jacobian and the Lagrangian Hessian split over
     ``derivative_threads()`` (``_split_derivatives``). Generating them is most of the time of
     making a solver (5-7 s on III-C; CasADi's own took 9-14 s); a solver given them is made in
@@ -930,7 +943,8 @@ def _derivatives(nlp: _NLP, fixed: tuple[int, ...] = (), clearance_curvature: bo
 def _solver(nlp: _NLP, max_time: float, tolerance: float, verbose: bool, refine: bool = False,
             mu_strategy: str = "monotone", mu_init: float = 0.1, fixed: tuple[int, ...] = (), max_iter: int = 3000,
             thread: int = 0, clearance_curvature: bool = True) -> ca.Function:
-    """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine), kept per
+    """IPOPT on the NLP expanded to SX (its exact Hessian in CasADi's virtual machine, or without
+    the clearance rows' curvature: ``clearance_curvature`` False, the quick solve's), kept per
     process and thread so a second solve of the same shape (a warm start after a cold one, a sweep) skips
     making it, and given ``_derivatives`` so that a solver of the same NLP with other options
     is made in under a second. ``thread`` (the caller's ``threading.get_ident()``) gives every
@@ -1246,7 +1260,8 @@ def optimize(scenario: Scenario, backend: Backend | None = None, options: Optima
         quick = verified(_solve_round(nlp, options, x0, P, lbx, ubx, hand_slack(P), refine=False, max_iter=QUICK_ITERATIONS,
                                       max_time=options.max_time * QUICK_TIME, quick=True))
         log.info("optimal quick solve: %s", quick.summary())
-        (rounds if _meets(quick, target) else set_aside).append(quick)
+        # kept only when IPOPT solved it: with the cheaper Hessian an "acceptable" stop is likelier
+        (rounds if quick.status == "Solve_Succeeded" and _meets(quick, target) else set_aside).append(quick)
     dense = jumps = restart = False
     attempt = 0
     kept = bool(rounds)  # the quick solve met every target: nothing more to solve
@@ -1689,8 +1704,8 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     arms = len(scenario.robot.structure)
     given = {name: getattr(args, name) for name in ("max_time", "mu_init", "objective", "orientation_weight", "intervals", "jerk_weight")
              if getattr(args, name) is not None}
-    if getattr(args, "no_quick_start", False):
-        given["quick_start"] = False
+    if getattr(args, "quick_start", None) is not None:
+        given["quick_start"] = bool(args.quick_start)
     if args.capture_angular_velocity:
         turning = [arm_number(a, arms, "--capture-angular-velocity") for a in args.capture_angular_velocity]
         if len(set(turning)) != len(turning):
@@ -1728,7 +1743,7 @@ def optimize_cli(args, scenario, make_backend, metadata, failure, exit_infeasibl
     out, csv_path = save(result.plan, {**metadata(scenario, backend), "optimal": {
         "energy": result.energy, "iterations": result.iterations, "solve_seconds": result.solve_seconds,
         "dependent_joint": result.dependent, "pd_max_omega_base": result.pd_max_omega_base,
-        "warm_start": result.warm_start, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
+        "warm_start": result.warm_start, "quick": result.quick, "intervals": result.intervals, "nodes": result.optimum.as_dict(),
         "options": optimal_table(options)}})
     if not args.quiet:
         print(f"{scenario.label}: {result.describe()}; wrote {out} and {csv_path}")

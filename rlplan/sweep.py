@@ -89,8 +89,9 @@ from .solver import DERIVATIVE_THREADS, derivative_threads
 
 #: part of every case key: a change in what a case computes must change this, so that old
 #: results.csv rows are not taken for new ones
-#: (/2: the key holds the scenario documents' contents, ``documents_hash``, and ``simulate``)
-SWEEP_FORMAT = "rlplan-sweep/2"
+#: (/2: the key holds the scenario documents' contents, ``documents_hash``, and ``simulate``;
+#: /3: an optimal case from a strategy's plan takes the quick solve first, ``OptimalOptions.quick_start``)
+SWEEP_FORMAT = "rlplan-sweep/3"
 STRATEGIES = ("baseline", "A", "B", "C", "optimal")
 #: the sweeps shipped in rlplan/data, loadable by name (``rlplan sweep sweep-iii-c``)
 BUILTIN_SWEEPS = ("sweep-iii-c",)

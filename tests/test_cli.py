@@ -610,6 +610,11 @@ def test_optimize_takes_the_scenario_s_optimal_table_and_a_flag_replaces_one_val
     assert options.quick_start
     run_main(capsys, "optimize", f"{path}:III-C", "--no-quick-start", "--warm-start", "none", "--out", work / "study.npz")
     assert not seen[-1].quick_start and seen[-1].intervals == 10
+    path.write_text(path.read_text() + "quick_start = false\n", encoding="utf-8")
+    run_main(capsys, "optimize", f"{path}:III-C", "--warm-start", "none", "--out", work / "study.npz")
+    assert not seen[-1].quick_start  # the table's
+    run_main(capsys, "optimize", f"{path}:III-C", "--quick-start", "--warm-start", "none", "--out", work / "study.npz")
+    assert seen[-1].quick_start  # the flag's, over the table's
 
 
 def test_only_an_option_a_flag_gave_is_named_by_the_flag():

@@ -43,7 +43,8 @@ def _leftovers(folder):
 
 @pytest.mark.parametrize("command, after, busy", [
     (["reproduce", "--out", "out"], 0.2, "out/III-B-plan.npz"),  # then four cases and the figures remain
-    (["optimize", "paper:III-C", "--out", "out/optimal.npz", "--max-time", "60"], 8.0, None),
+    # the exact path (3.7 s of IPOPT after 5 s of building): 8 s in, it is inside IPOPT
+    (["optimize", "paper:III-C", "--out", "out/optimal.npz", "--max-time", "60", "--no-quick-start"], 8.0, None),
 ])
 def test_ctrl_c_stops_cleanly_without_partial_files(command, after, busy, tmp_path, cache_dir, paper_backend):
     code, out, err = _interrupt(command, tmp_path, cache_dir, after, busy)

@@ -178,9 +178,22 @@ def test_a_quick_solve_that_misses_a_target_is_set_aside_for_the_exact_path(iii_
         rates.append(real_rate(backend, scenario, plan))
         return 2e-5 if len(rates) == 1 else rates[-1]
 
+    real_solver, settings = optimal._solver, []
+
+    def solver(nlp, max_time, tolerance, verbose, refine=False, mu_strategy="monotone", mu_init=0.1, fixed=(), max_iter=3000,
+               thread=0, clearance_curvature=True):
+        settings.append((max_time, mu_init, max_iter, clearance_curvature, refine))
+        return real_solver(nlp, max_time, tolerance, verbose, refine, mu_strategy, mu_init, fixed, max_iter, thread,
+                           clearance_curvature=clearance_curvature)
+
     monkeypatch.setattr(optimal, "pd_base_rate", first_too_fast)
+    monkeypatch.setattr(optimal, "_solver", solver)
     result = optimize(scenario, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=strategies["C"], warm_label="C")
     exact = iii_c_exact
+    # the quick solve: IPOPT's barrier from QUICK_MU, its caps, the Hessian without the clearance
+    # rows' curvature; then the exact path's first solve, as with quick_start off
+    assert settings[0] == (120.0 * optimal.QUICK_TIME, optimal.QUICK_MU, optimal.QUICK_ITERATIONS, False, False)
+    assert settings[1] == (120.0, 0.1, 3000, True, False) and all(s[3] for s in settings[1:])
     assert result.success and result.quick.startswith("set aside: ") and "PD max |ω_b| 2e-05" in result.quick, result.quick
     assert "after a quick solve set aside" in result.describe()
     np.testing.assert_array_equal(result.phi, exact.phi)
@@ -259,15 +272,16 @@ def test_the_verified_plan_is_the_nlps_own_path(iii_c_optimum):
     assert np.abs(result.phi_ddot[0]).max() == 0.0 and np.abs(plan.qddot[0]).max() < 1e-12
 
 
-def test_a_neighbouring_case_starts_from_the_optimum_and_converges_in_a_few_iterations(iii_c_optimum, paper_backend):
+def test_a_neighbouring_case_starts_from_the_optimum_and_converges_in_a_few_iterations(iii_c_optimum, iii_c_exact, paper_backend):
     """A trade study's next case (the object spinning 5 % faster) warm-started from III-C's
     optimum: it is solved, verified and PD-tracked like any other, in a fraction of the
-    iterations the start from strategy C took (14 against 153 when measured)."""
+    iterations the exact path from strategy C took (14 against 112 when measured; the quick
+    solve took 67)."""
     scenario, _, result = iii_c_optimum
     faster = load_scenario("paper:III-C", overrides=("object.spin_rate=0.021",))
     near = optimize(faster, paper_backend, OptimalOptions(intervals=12, max_time=120.0), warm_start=result, warm_label="III-C")
     assert near.success and near.warm_start == "III-C", near.describe()
-    assert near.iterations < result.iterations / 4
+    assert near.iterations < iii_c_exact.iterations / 4 and near.quick == ""  # no quick solve from an optimum
     for arm in range(2):  # the faster object's grapple velocity, not III-C's
         np.testing.assert_allclose(near.plan.xdot_h[-1, 3 * arm : 3 * arm + 2], faster.object.grapple_velocity(arm), atol=1e-8)
     assert not np.allclose(faster.object.grapple_velocity(0), scenario.object.grapple_velocity(0))
@@ -725,7 +739,9 @@ def test_a_hand_reaching_its_grapple_point_from_inside_the_object_is_solved_agai
 
     scenario = case_scenario("paper:III-C", (("object.spin_rate", 0.04), ("capture_time", 180.0)))
     warm = _plan(strategy_scenario("C", scenario, 180.0), paper_backend)
-    result = optimize(scenario, paper_backend, scenario.optimal, warm_start=warm, warm_label="C")
+    # the exact path, whose refinements this is about (a quick solve kept would make none)
+    result = optimize(scenario, paper_backend, dataclasses.replace(scenario.optimal, quick_start=False), warm_start=warm,
+                      warm_label="C")
     assert result.success and result.refinements >= 1, result.describe()
     assert clearances(result.plan, scenario, paper_backend).collision_free and result.pd_max_omega_base <= 1e-5
     for arm in range(2):  # the end-effectors' distances from the object's centre, convex at capture
