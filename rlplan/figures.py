@@ -23,6 +23,7 @@ from matplotlib.patches import Circle, Polygon
 
 from . import planar as kin
 from .backend import Backend, load_backend
+from .collision import clearances
 from .errors import ScenarioError
 from .pipeline import CaseRun, run_case
 from .plan import Plan
@@ -107,6 +108,24 @@ def _draw_object(ax, scenario: Scenario) -> None:
 
 # ---------------------------------------------------------------- plot functions
 
+def _mark_stages(ax, plan: Plan, scenario: Scenario, arms: Sequence[int]) -> None:
+    """The hands where the plan passes its via points (eq 16: fig 12's at 60 s) and where it
+    changes segment (fig 19's Table III stages at 40 and 80 s), on its own path."""
+    starts = np.concatenate([[0.0], np.cumsum([segment.duration for segment in scenario.segments])])
+    marks = [("via point", "D", starts[i] + via.time) for i, segment in enumerate(scenario.segments) for via in segment.via]
+    marks += [("stage change", "^", record.t0) for record in plan.segments[1:]]
+    labelled = set()
+    for label, marker, time in marks:
+        if time > plan.t[-1]:  # a plan that stopped before it
+            continue
+        for a in arms:
+            x = np.interp(time, plan.t, plan.x_h[:, kin.TASK_DIM * a])
+            y = np.interp(time, plan.t, plan.x_h[:, kin.TASK_DIM * a + 1])
+            ax.plot([x], [y], marker, color="k", markerfacecolor="none", markersize=7, zorder=7,
+                    gid=f"ee{a + 1}-{label.replace(' ', '-')}", label=None if label in labelled else label)
+            labelled.add(label)
+
+
 def plot_paths(plan: Plan, scenario: Scenario, backend: Backend, ax=None, snapshots: int = 5,
                arms: Sequence[int] | None = None) -> Figure:
     """Figures 2, 8, 11, 12, 15, 19: end-effector paths in X-Y with robot snapshots and the object."""
@@ -131,14 +150,27 @@ def plot_paths(plan: Plan, scenario: Scenario, backend: Backend, ax=None, snapsh
             xy = points[:, columns[a]]
             ax.plot(xy[0], xy[1], "-o", color=ARM_COLORS[a % len(ARM_COLORS)], alpha=shade, linewidth=1.2,
                     markersize=3, gid=f"arm{a + 1}-snapshot")
+    if len(rows):  # when the snapshots are, since the figure has no time axis
+        times = ", ".join(f"{plan.t[row]:.4g}" for row in rows)
+        ax.text(0.02, 0.98, f"robot and base at t = {times} s (lighter: earlier)", transform=ax.transAxes, fontsize=7,
+                va="top", gid="snapshot-times")
     for a in chosen:
         x, y = plan.x_h[:, kin.TASK_DIM * a], plan.x_h[:, kin.TASK_DIM * a + 1]
         color = ARM_COLORS[a % len(ARM_COLORS)]
         ax.plot(x, y, "-", color=color, linewidth=2.0, gid=f"ee{a + 1}-path", label=f"end-effector {a + 1}")
-        ax.plot(x[:1], y[:1], "o", color=color, markerfacecolor="white", zorder=6)
-        ax.plot(x[-1:], y[-1:], "s", color=color, zorder=6)
-    if plan.stop is not None:
-        ax.text(0.02, 0.02, f"stopped: {plan.stop.describe()}", transform=ax.transAxes, fontsize=7, va="bottom")
+        ax.plot(x[:1], y[:1], "o", color=color, markerfacecolor="white", zorder=6, gid=f"ee{a + 1}-start",
+                label="start" if a == chosen[0] else None)
+        ax.plot(x[-1:], y[-1:], "s", color=color, zorder=6, gid=f"ee{a + 1}-end", label="end" if a == chosen[0] else None)
+    _mark_stages(ax, plan, scenario, chosen)
+    notes = [] if plan.stop is None else [(f"stopped: {plan.stop.describe()}", "k")]
+    # a link through the object is the point of fig 11 (IV-A), and easy to miss in a snapshot
+    contacts = [x for x in clearances(plan, scenario, backend).contacts if any(f"arm{a + 1} " in x.what for a in chosen)]
+    if contacts:
+        notes.append(("collides: " + "; ".join(f"{x.what} {x.start:.1f}-{x.end:.1f} s, {x.depth * 1e3:.3g} mm deep"
+                                               for x in contacts[:2]), "tab:red"))
+    for i, (text, color) in enumerate(notes):
+        ax.text(0.02, 0.02 + 0.04 * i, text, transform=ax.transAxes, fontsize=7, va="bottom", color=color,
+                gid="stop-note" if text.startswith("stopped") else "collision-note")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     ax.set_aspect("equal", adjustable="datalim")

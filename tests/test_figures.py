@@ -115,6 +115,39 @@ def test_paths_end_at_the_final_end_effector_poses(case, case_run, paper_backend
     assert fig.axes[0].get_aspect() == 1.0
 
 
+def test_paths_mark_the_via_points_and_the_stage_changes(case_run, paper_backend):
+    """Fig 12 marks IV-B's via points where the hands pass them, (1.2, 1.8) and (1.5, -0.3) at
+    60 s; fig 19 marks IV-C's stage changes (40 and 80 s) on both paths; a plan of one segment
+    without via points has neither."""
+    def marks(fig, kind):
+        return [line.get_xydata()[0] for line in fig.axes[0].get_lines() if line.get_gid().endswith(kind)]
+
+    iv_b = case_run("IV-B")
+    vias = marks(plot_paths(iv_b.plan, iv_b.scenario, paper_backend), "via-point")
+    np.testing.assert_allclose(vias, [[1.2, 1.8], [1.5, -0.3]], atol=1e-9)
+    iv_c = case_run("IV-C")
+    fig = plot_paths(iv_c.plan, iv_c.scenario, paper_backend)
+    changes = marks(fig, "stage-change")
+    expected = [iv_c.plan.x_h[np.argmin(np.abs(iv_c.plan.t - t)), 3 * a : 3 * a + 2] for t in (40.0, 80.0) for a in range(2)]
+    np.testing.assert_allclose(changes, expected, atol=1e-9)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels.count("stage change") == 1 and "start" in labels and "end" in labels
+    iii_b = case_run("III-B")
+    bare = plot_paths(iii_b.plan, iii_b.scenario, paper_backend)
+    assert not marks(bare, "via-point") and not marks(bare, "stage-change")
+    # a collision is written on the figure, for the arms drawn (III-B's, not in the paper; IV-A's, fig 11)
+    notes = lambda fig: [t.get_text() for t in fig.axes[0].texts if t.get_gid() == "collision-note"]
+    assert notes(bare) == ["collides: arm1 link 3 / object 87.0-119.2 s, 13.3 mm deep"]
+    assert not notes(plot_paths(iii_b.plan, iii_b.scenario, paper_backend, arms=(1,)))
+    iv_a = case_run("IV-A")
+    (fig11,) = notes(plot_paths(iv_a.plan, iv_a.scenario, paper_backend, arms=(0,), snapshots=9))
+    assert fig11.startswith("collides: arm1 link 3 / object 71.0-100.5 s")
+    assert not notes(plot_paths(iv_b.plan, iv_b.scenario, paper_backend))  # IV-B is collision-free
+    # and the snapshots say when they are
+    (times,) = [t.get_text() for t in bare.axes[0].texts if t.get_gid() == "snapshot-times"]
+    assert times == "robot and base at t = 0, 30, 60, 90, 120 s (lighter: earlier)"
+
+
 def test_paths_draw_only_the_chosen_arms(case_run, paper_backend):
     run = case_run("IV-A")
     fig = plot_paths(run.plan, run.scenario, paper_backend, snapshots=4, arms=(0,))
