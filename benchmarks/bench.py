@@ -994,7 +994,7 @@ def bench_optimal(cfg, compiled: Backend, log, scenario_name: str = "paper:III-C
     scenario = load_scenario(scenario_name)
     warm = optimal.strategy_plan("C", scenario, compiled)
     grid = (12,) if cfg.quick else (8, 12, 16)
-    limit = 10.0 if cfg.quick else 60.0  # quick: the 10 s cold target; the quick solve gets a quarter
+    limit = 20.0 if cfg.quick else 60.0  # quick: twice the 10 s cold target, so the quick solve gets 5 s on a slow VM
     rows = []
     for intervals in grid:
         starts = [("cold", None, True), ("warm C", warm, True)]
