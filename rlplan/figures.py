@@ -303,7 +303,9 @@ def plot_torques(sim: Simulation, ax=None, arm: int = 0, structure: Sequence[int
         # the robot's joint number, as in the simulation's CSV (tau8_Nm); beyond the first arm
         # also the arm's own, which a reader of "arm 2" looks for
         own = f" (joint {j - joints.start + 1})" if joints.start else ""
-        ax.plot(sim.t, sim.tau[:, j], gid=f"tau{j + 1}", label=rf"$\tau_{{{j + 1}}}${own}")
+        # a line style each, so that a torque under another (fig 7's τ1 under τ3) still shows
+        style = ("-", "--", ":", "-.")[(j - joints.start) % 4]
+        ax.plot(sim.t, sim.tau[:, j], style, gid=f"tau{j + 1}", label=rf"$\tau_{{{j + 1}}}${own}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"arm {arm + 1} joint torque (N m)")
     ax.grid(True, alpha=0.3)
