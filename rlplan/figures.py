@@ -23,7 +23,7 @@ from matplotlib.patches import Circle, Polygon
 
 from . import planar as kin
 from .backend import Backend, load_backend
-from .collision import clearances
+from .collision import Clearances, clearances
 from .errors import ScenarioError
 from .pipeline import CaseRun, run_case
 from .plan import Plan
@@ -111,8 +111,8 @@ def _draw_object(ax, scenario: Scenario) -> None:
 def _mark_stages(ax, plan: Plan, scenario: Scenario, arms: Sequence[int]) -> None:
     """The hands where the plan passes its via points (eq 16: fig 12's at 60 s) and where it
     changes segment (fig 19's Table III stages at 40 and 80 s), on its own path."""
-    starts = np.concatenate([[0.0], np.cumsum([segment.duration for segment in scenario.segments])])
-    marks = [("via point", "D", starts[i] + via.time) for i, segment in enumerate(scenario.segments) for via in segment.via]
+    marks = [("via point", "D", record.t0 + via.time) for record, segment in zip(plan.segments, scenario.segments)
+             for via in segment.via]
     marks += [("stage change", "^", record.t0) for record in plan.segments[1:]]
     labelled = set()
     for label, marker, time in marks:
@@ -127,8 +127,10 @@ def _mark_stages(ax, plan: Plan, scenario: Scenario, arms: Sequence[int]) -> Non
 
 
 def plot_paths(plan: Plan, scenario: Scenario, backend: Backend, ax=None, snapshots: int = 5,
-               arms: Sequence[int] | None = None) -> Figure:
-    """Figures 2, 8, 11, 12, 15, 19: end-effector paths in X-Y with robot snapshots and the object."""
+               arms: Sequence[int] | None = None, checked: Clearances | None = None) -> Figure:
+    """Figures 2, 8, 11, 12, 15, 19: end-effector paths in X-Y with robot snapshots and the
+    object; ``checked``: the plan's clearances when the caller has them (a CaseRun's), else
+    they are computed here."""
     fig, ax = _new_axes(ax, figsize=(6.0, 6.0))
     structure = backend.structure
     n_arms = len(structure)
@@ -164,7 +166,8 @@ def plot_paths(plan: Plan, scenario: Scenario, backend: Backend, ax=None, snapsh
     _mark_stages(ax, plan, scenario, chosen)
     notes = [] if plan.stop is None else [(f"stopped: {plan.stop.describe()}", "k")]
     # a link through the object is the point of fig 11 (IV-A), and easy to miss in a snapshot
-    contacts = [x for x in clearances(plan, scenario, backend).contacts if any(f"arm{a + 1} " in x.what for a in chosen)]
+    checked = clearances(plan, scenario, backend) if checked is None else checked
+    contacts = [x for x in checked.contacts if any(f"arm{a + 1} " in x.what for a in chosen)]
     if contacts:
         notes.append(("collides: " + "; ".join(f"{x.what} {x.start:.1f}-{x.end:.1f} s, {x.depth * 1e3:.3g} mm deep"
                                                for x in contacts[:2]), "tab:red"))
@@ -333,7 +336,7 @@ class PaperFigure:
         """The figure drawn from ``run`` (paths and singularity from the plan, the rest from the simulation)."""
         kwargs = dict(self.kwargs)
         if self.function is plot_paths:
-            fig = plot_paths(run.plan, run.scenario, backend, ax=ax, **kwargs)
+            fig = plot_paths(run.plan, run.scenario, backend, ax=ax, checked=run.clearances, **kwargs)
         elif self.function is plot_singularity:
             fig = plot_singularity(run.plan, ax=ax, **kwargs)
         else:

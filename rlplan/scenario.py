@@ -774,8 +774,7 @@ def _check_reach(robot: Robot, base_pose, targets) -> None:
     stays put, so the base moves by Σ m_i Δρ_i / M at most (ρ_i: link i's centre of mass from
     the base's, |Δρ_i| ≤ 2 × its distance along the arm from the mount). A point beyond that
     cannot be reached by any plan."""
-    total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
-    travel = _largest_travel(total, [[(link.mass, along + link.com) for link, along in
+    travel = _largest_travel(robot.base.mass, [[(link.mass, along + link.com) for link, along in
                                       zip(arm.links, itertools.accumulate((l.length for l in arm.links), initial=0.0))]
                                      for arm in robot.arms])
     x, y, theta = base_pose
@@ -790,11 +789,12 @@ def _check_reach(robot: Robot, base_pose, targets) -> None:
                                        f"({reach:.3g} m) and the base's largest travel ({travel:.2g} m)")
 
 
-def _largest_travel(total_mass: float, arms) -> float:
+def _largest_travel(base_mass: float, arms) -> float:
     """m, the most the base can move with the system's centre of mass held (``_check_reach``):
     Σ 2 m_i r_i / M over every link i, r_i its centre of mass's distance along the arm from
-    the mount (``arms``: per arm, the links' (m_i, r_i))."""
-    return sum(2 * mass * distance / total_mass for arm in arms for mass, distance in arm)
+    the mount, M the whole robot's mass (``arms``: per arm, the links' (m_i, r_i))."""
+    total = base_mass + sum(mass for arm in arms for mass, _ in arm)
+    return sum(2 * mass * distance / total for arm in arms for mass, distance in arm)
 
 
 def _check_spatial_reach(robot: SpatialRobot, q0: np.ndarray, obj: TumblingObject, capture_time: float) -> None:
@@ -803,9 +803,8 @@ def _check_spatial_reach(robot: SpatialRobot, q0: np.ndarray, obj: TumblingObjec
     |c + v T - mount| - |g| is its nearest possible distance, so a point refused here is out
     of reach however the object turns."""
     norm = lambda v: float(np.linalg.norm(v))
-    total = robot.base.mass + sum(link.mass for arm in robot.arms for link in arm.links)
     chains = [list(itertools.accumulate((norm(link.offset) for link in arm.links), initial=0.0)) for arm in robot.arms]
-    travel = _largest_travel(total, [[(link.mass, along + norm(link.com)) for link, along in zip(arm.links, chain[1:])]
+    travel = _largest_travel(robot.base.mass, [[(link.mass, along + norm(link.com)) for link, along in zip(arm.links, chain[1:])]
                                      for arm, chain in zip(robot.arms, chains)])
     R_b = np.asarray(rotation_matrix(q0[3:7]), dtype=float)
     moved = np.asarray(obj.center) + capture_time * np.asarray(obj.velocity)
